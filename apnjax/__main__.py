@@ -1,0 +1,3 @@
+from apnjax.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,68 @@
+"""Input checks shared by the public constructors.
+
+Every check runs on concrete (host) values only: a value that is a JAX tracer, ``None`` or
+not numeric is skipped, so constructors that run inside ``jit``/``vmap`` (pytree
+unflattening calls ``__post_init__``) never fail or force a device sync there.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import jax
+import numpy as np
+
+
+def concrete(value):
+    """Returns ``value`` as a NumPy array, or ``None`` when it is not a concrete number."""
+    if value is None or isinstance(value, jax.core.Tracer):
+        return None
+    if isinstance(value, (numbers.Number, np.ndarray, np.generic, jax.Array)):
+        array = np.asarray(value)
+        if np.issubdtype(array.dtype, np.number) or array.dtype == bool:
+            return array
+    return None
+
+
+def positive(name: str, value) -> None:
+    """Raises ``ValueError`` unless ``value`` is finite and > 0."""
+    array = concrete(value)
+    if array is not None and not (np.all(np.isfinite(array)) and np.all(array > 0)):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+def finite(name: str, value) -> None:
+    """Raises ``ValueError`` if ``value`` holds NaN or inf."""
+    array = concrete(value)
+    if array is not None and not np.all(np.isfinite(array)):
+        bad = int(np.size(array) - np.count_nonzero(np.isfinite(array)))
+        raise ValueError(f"{name} must be finite; it holds {bad} NaN or inf value(s)")
+
+
+def integer_at_least(name: str, value, minimum: int) -> None:
+    """Raises ``TypeError``/``ValueError`` unless ``value`` is an integer >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)):
+        raise TypeError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value}")
+
+
+def one_of(name: str, value, allowed) -> None:
+    """Raises ``ValueError`` unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {sorted(allowed)}, got {value!r}")
+
+
+def point_in_box(name: str, point, lower, upper) -> None:
+    """Raises ``ValueError`` unless the 2-vector ``point`` lies strictly inside the box."""
+    p, lo, hi = concrete(point), concrete(lower), concrete(upper)
+    if p is None or lo is None or hi is None:
+        return
+    if p.shape != (2,):
+        raise ValueError(f"{name} must have shape (2,), got {p.shape}")
+    finite(name, p)
+    if not np.all((p > lo) & (p < hi)):
+        raise ValueError(
+            f"{name} = ({p[0]:g}, {p[1]:g}) lies outside the domain: allowed is "
+            f"{lo[0]:g} < x < {hi[0]:g} and {lo[1]:g} < y < {hi[1]:g}"
+        )

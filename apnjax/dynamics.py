@@ -1,0 +1,139 @@
+"""The equation of motion dr/dt = v0 n(psi) + f(r), its integrators and exact target arrival.
+
+This is the single definition of the dynamics: the environment, the optimal-path solvers and
+the classical baselines all integrate through it. All functions are pure and work on one
+particle; ``vmap`` them for many.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from apnjax.fields import Field
+
+Array = jax.Array
+
+INTEGRATORS = ("rk4", "euler")
+
+
+def heading(psi: Array) -> Array:
+    """The unit vector n(psi) = (cos psi, sin psi); shape (..., 2)."""
+    return jnp.stack([jnp.cos(psi), jnp.sin(psi)], axis=-1)
+
+
+def velocity(field: Field, r: Array, direction: Array, v0) -> Array:
+    """The particle velocity dr/dt = v0 n + f(r).
+
+    Args:
+        field: the external field.
+        r: position, shape (2,).
+        direction: unit heading vector n, shape (2,).
+        v0: self-propulsion speed.
+
+    Returns:
+        The velocity, shape (2,).
+    """
+    return v0 * direction + field(r)
+
+
+def euler_step(field: Field, r: Array, direction: Array, v0, h) -> Array:
+    """One explicit Euler step of length ``h`` at constant heading."""
+    return r + h * velocity(field, r, direction, v0)
+
+
+def rk4_step(field: Field, r: Array, direction: Array, v0, h) -> Array:
+    """One classical fourth-order Runge-Kutta step of length ``h`` at constant heading."""
+    k1 = velocity(field, r, direction, v0)
+    k2 = velocity(field, r + 0.5 * h * k1, direction, v0)
+    k3 = velocity(field, r + 0.5 * h * k2, direction, v0)
+    k4 = velocity(field, r + h * k3, direction, v0)
+    return r + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def integrator(name: str) -> Callable:
+    """Returns the step function called ``name`` (one of ``INTEGRATORS``)."""
+    if name not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {name!r}")
+    return rk4_step if name == "rk4" else euler_step
+
+
+def _hermite(s, r0, u0, r1, u1, h):
+    """Cubic Hermite point and derivative (d/ds) at fraction s of a step of length h."""
+    s2, s3 = s * s, s * s * s
+    point = (
+        (2 * s3 - 3 * s2 + 1) * r0
+        + (s3 - 2 * s2 + s) * h * u0
+        + (-2 * s3 + 3 * s2) * r1
+        + (s3 - s2) * h * u1
+    )
+    derivative = (
+        (6 * s2 - 6 * s) * r0
+        + (3 * s2 - 4 * s + 1) * h * u0
+        + (-6 * s2 + 6 * s) * r1
+        + (3 * s2 - 2 * s) * h * u1
+    )
+    return point, derivative
+
+
+def first_entry(
+    r0: Array,
+    r1: Array,
+    center: Array,
+    radius,
+    velocities: tuple[Array, Array] | None = None,
+    h=None,
+    newton_iterations: int = 3,
+):
+    """Where a step from r0 to r1 first enters the ball |r - center| <= radius.
+
+    The entry is found on the straight chord r0 -> r1 (exact for Euler steps); when the end
+    velocities are given it is refined by Newton's method on the cubic Hermite curve through
+    (r0, u0) and (r1, u1), which follows an RK4 step to fourth order.
+
+    Args:
+        r0: position at the start of the step, shape (2,).
+        r1: position at its end, shape (2,).
+        center: centre of the ball, shape (2,).
+        radius: radius of the ball.
+        velocities: optional (u0, u1), the velocities dr/dt at r0 and r1.
+        h: the step's duration (needed with ``velocities``).
+        newton_iterations: refinement iterations on the Hermite curve.
+
+    Returns:
+        (hit, fraction, point): whether the ball is entered during the step, the fraction of
+        the step (in [0, 1]) at which it is, and the entry point. ``fraction`` is 1 and
+        ``point`` is r1 when there is no hit.
+    """
+    chord = r1 - r0
+    offset = r0 - center
+    a = jnp.maximum(jnp.dot(chord, chord), 1e-30)
+    b = 2.0 * jnp.dot(offset, chord)
+    c = jnp.dot(offset, offset) - radius**2
+    discriminant = b * b - 4.0 * a * c
+    fraction = (-b - jnp.sqrt(jnp.maximum(discriminant, 0.0))) / (2.0 * a)
+    fraction = jnp.where(c <= 0.0, 0.0, fraction)
+    hit = (discriminant >= 0.0) & (fraction <= 1.0) & ((fraction >= 0.0) | (c <= 0.0))
+    fraction = jnp.clip(fraction, 0.0, 1.0)
+    if velocities is None:
+        point = r0 + fraction * chord
+    else:
+        u0, u1 = velocities
+
+        def newton(s, _):
+            point, derivative = _hermite(s, r0, u0, r1, u1, h)
+            gap = point - center
+            g = jnp.dot(gap, gap) - radius**2
+            slope = 2.0 * jnp.dot(gap, derivative)
+            # Entering the ball, |r - c| decreases: slope < 0; keep Newton away from 0.
+            slope = jnp.minimum(slope, -1e-12)
+            return jnp.clip(s - g / slope, 0.0, 1.0), None
+
+        refined, _ = jax.lax.scan(newton, fraction, None, length=newton_iterations)
+        fraction = jnp.where(c <= 0.0, 0.0, refined)
+        point, _ = _hermite(fraction, r0, u0, r1, u1, h)
+    fraction = jnp.where(hit, fraction, 1.0)
+    point = jnp.where(hit, point, r1)
+    return hit, fraction, point

@@ -1,0 +1,340 @@
+"""The navigation environment of the paper, gymnax-style and pure.
+
+Continuous dynamics, discrete observation: the particle moves in continuous space under
+dr/dt = v0 n(psi) + f(r), and the agent sees only the index of the grid cell that holds r.
+Each step the agent picks one of ``n_headings`` headings psi = 2 pi m / n_headings, keeps it
+for a time ``dt`` and receives ``reward_step``; reaching the target ball adds ``reward_goal``
+and leaving the domain adds the boundary penalty ``boundary_penalty_multiplier * max_steps *
+reward_step``. An episode ends at the target (termination), outside the domain
+(termination) or after ``max_steps`` steps (truncation).
+
+Arrival is detected inside a step, also when the path crosses the ball between two sub-steps,
+and ``info["arrival_time"]`` gives its exact time.
+
+``reset(key, params)`` and ``step(key, state, action, params)`` are pure and jittable;
+``vmap`` them over agents. ``step`` does not reset: stepping a finished episode is the
+caller's choice (``rollout`` masks it).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apnjax import _checks, dynamics
+from apnjax.fields import Field, pytree_dataclass, static
+
+Array = jax.Array
+
+
+@pytree_dataclass
+class EnvParams:
+    """Physical and computational constants of one environment.
+
+    Leaves (may be traced and vmapped, e.g. the field strength or dt in a sweep) are the
+    field, the geometry, the time step and the rewards; static fields fix shapes and loop
+    lengths. Values are checked when the object is made from concrete numbers.
+
+    Attributes:
+        field: the external field f(r) (see ``apnjax.fields``).
+        domain: (x_min, x_max, y_min, y_max) of the box; leaving it ends the episode.
+        start: (x, y) start position, inside the domain and outside the target ball.
+        target: (x, y) centre of the target ball, inside the domain.
+        target_radius: radius of the target ball (> 0).
+        dt: duration of one step (> 0); the step size is v0 * dt.
+        v0: self-propulsion speed (> 0).
+        reward_step: reward R_t of every step (paper: -0.1).
+        reward_goal: reward R_G added on reaching the target (paper: 10, 20 for GRF alpha 4).
+        boundary_penalty_multiplier: the penalty for leaving the domain is this times
+            max_steps * reward_step (paper: 1, and 2 for GRF alpha 4).
+        resolution: (nx, ny) grid cells of the observation (each >= 2).
+        n_headings: number of headings the agent chooses from (>= 2; paper: 60).
+        max_steps: steps before truncation (>= 1).
+        integrator: ``"rk4"`` (default) or ``"euler"``.
+        substeps: integrator steps per environment step (>= 1).
+        charge_partial_step: if true, the step that reaches the target costs reward_step times
+            the fraction of it actually used, so the return measures the continuous travel
+            time; the paper charges the whole step (false).
+    """
+
+    field: Field
+    domain: Any
+    start: Any
+    target: Any
+    target_radius: Any
+    dt: Any
+    v0: Any = 1.0
+    reward_step: Any = -0.1
+    reward_goal: Any = 10.0
+    boundary_penalty_multiplier: Any = 1.0
+    resolution: tuple[int, int] = static(default=(53, 53))
+    n_headings: int = static(default=60)
+    max_steps: int = static(default=200)
+    integrator: str = static(default="rk4")
+    substeps: int = static(default=1)
+    charge_partial_step: bool = static(default=False)
+
+    def __post_init__(self):
+        if not isinstance(self.resolution, tuple) or len(self.resolution) != 2:
+            raise ValueError(f"resolution must be a tuple (nx, ny), got {self.resolution!r}")
+        _checks.integer_at_least("resolution[0] (nx)", self.resolution[0], 2)
+        _checks.integer_at_least("resolution[1] (ny)", self.resolution[1], 2)
+        _checks.integer_at_least("n_headings", self.n_headings, 2)
+        _checks.integer_at_least("max_steps", self.max_steps, 1)
+        _checks.integer_at_least("substeps", self.substeps, 1)
+        _checks.one_of("integrator", self.integrator, dynamics.INTEGRATORS)
+        _checks.positive("dt", self.dt)
+        _checks.positive("v0", self.v0)
+        _checks.positive("target_radius", self.target_radius)
+        for name in ("reward_step", "reward_goal", "boundary_penalty_multiplier"):
+            _checks.finite(name, getattr(self, name))
+        domain = [_checks.concrete(v) for v in self.domain] if len(self.domain) == 4 else None
+        if domain is None:
+            raise ValueError(f"domain must be (x_min, x_max, y_min, y_max), got {self.domain!r}")
+        if all(v is not None for v in domain):
+            x_min, x_max, y_min, y_max = (float(v) for v in domain)
+            if not (np.isfinite([x_min, x_max, y_min, y_max]).all()
+                    and x_max > x_min and y_max > y_min):
+                raise ValueError(
+                    "domain must be finite (x_min, x_max, y_min, y_max) with x_max > x_min and "
+                    f"y_max > y_min, got {self.domain!r}"
+                )
+            lower, upper = np.array([x_min, y_min]), np.array([x_max, y_max])
+            _checks.point_in_box("start", self.start, lower, upper)
+            _checks.point_in_box("target", self.target, lower, upper)
+            start, target = _checks.concrete(self.start), _checks.concrete(self.target)
+            radius = _checks.concrete(self.target_radius)
+            if start is not None and target is not None and radius is not None:
+                if np.hypot(*(start - target)) <= radius:
+                    raise ValueError(
+                        f"start {tuple(start)} lies inside the target ball (radius {radius:g} "
+                        f"around {tuple(target)}): it must lie outside"
+                    )
+
+    @property
+    def n_cells(self) -> int:
+        """The number of observation cells nx * ny."""
+        return self.resolution[0] * self.resolution[1]
+
+    @property
+    def boundary_penalty(self):
+        """The reward added on leaving the domain: multiplier * max_steps * reward_step."""
+        return self.boundary_penalty_multiplier * self.max_steps * self.reward_step
+
+    def cell_size(self) -> Array:
+        """The (width, height) of one observation cell."""
+        x_min, x_max, y_min, y_max = self.domain
+        return jnp.array([(x_max - x_min) / self.resolution[0], (y_max - y_min) / self.resolution[1]])
+
+
+class EnvState(NamedTuple):
+    """The state of one particle.
+
+    Attributes:
+        position: r, shape (2,); at arrival, the point where the path entered the target ball.
+        step: number of steps taken (int32).
+        time: elapsed continuous time; at arrival, the exact arrival time.
+    """
+
+    position: Array
+    step: Array
+    time: Array
+
+
+def cell_index(position: Array, params: EnvParams) -> Array:
+    """The observation: index i_x * ny + i_y of the cell holding ``position`` (int32).
+
+    Positions outside the domain map to the nearest edge cell.
+    """
+    nx, ny = params.resolution
+    lower = jnp.array([params.domain[0], params.domain[2]])
+    cell = jnp.floor((position - lower) / params.cell_size()).astype(jnp.int32)
+    ix = jnp.clip(cell[..., 0], 0, nx - 1)
+    iy = jnp.clip(cell[..., 1], 0, ny - 1)
+    return ix * ny + iy
+
+
+def cell_centers(params: EnvParams) -> Array:
+    """The centres of all cells, shape (nx * ny, 2), in observation order."""
+    nx, ny = params.resolution
+    size = params.cell_size()
+    x = params.domain[0] + (jnp.arange(nx) + 0.5) * size[0]
+    y = params.domain[2] + (jnp.arange(ny) + 0.5) * size[1]
+    grid_x, grid_y = jnp.meshgrid(x, y, indexing="ij")
+    return jnp.stack([grid_x.ravel(), grid_y.ravel()], axis=-1)
+
+
+def one_hot_image(obs: Array, params: EnvParams) -> Array:
+    """The gridworld image the paper feeds to its networks: shape (nx, ny), 1 at the cell."""
+    nx, ny = params.resolution
+    return jax.nn.one_hot(obs, nx * ny, dtype=jnp.float32).reshape(*jnp.shape(obs), nx, ny)
+
+
+def heading_of(action: Array, params: EnvParams) -> Array:
+    """The heading angle psi = 2 pi m / n_headings of action m."""
+    return 2.0 * jnp.pi * action / params.n_headings
+
+
+def reset(key: Array, params: EnvParams) -> tuple[Array, EnvState]:
+    """Starts an episode at ``params.start``.
+
+    Args:
+        key: PRNG key (the start is deterministic; the key keeps the gymnax signature).
+        params: the environment.
+
+    Returns:
+        (obs, state): the start cell index and the initial state.
+    """
+    del key
+    position = jnp.asarray(params.start, dtype=jnp.float32)
+    state = EnvState(position=position, step=jnp.int32(0), time=jnp.float32(0.0))
+    return cell_index(position, params), state
+
+
+def _outside(position: Array, params: EnvParams) -> Array:
+    x_min, x_max, y_min, y_max = params.domain
+    x, y = position[0], position[1]
+    return (x < x_min) | (x > x_max) | (y < y_min) | (y > y_max)
+
+
+def step(key: Array, state: EnvState, action: Array, params: EnvParams):
+    """Moves the particle for one step at the heading of ``action``.
+
+    Args:
+        key: PRNG key (unused by the deterministic dynamics; kept for the gymnax signature).
+        state: the current state (of an episode that has not ended).
+        action: integer heading index m in [0, n_headings).
+        params: the environment.
+
+    Returns:
+        (obs, state, reward, terminated, truncated, info) where ``terminated`` is true at the
+        target or outside the domain, ``truncated`` is true when ``max_steps`` is reached
+        without termination, and ``info`` holds ``arrived`` and ``left_domain`` (bools) and
+        ``arrival_time`` (the exact time the target ball was entered, inf if it was not).
+    """
+    del key
+    direction = dynamics.heading(heading_of(action, params))
+    h = params.dt / params.substeps
+    advance = dynamics.integrator(params.integrator)
+    target = jnp.asarray(params.target, dtype=jnp.float32)
+    refine = params.integrator == "rk4"
+
+    def substep(carry, index):
+        position, arrived, left, fraction = carry
+        done = arrived | left
+        next_position = advance(params.field, position, direction, params.v0, h)
+        velocities = None
+        if refine:
+            velocities = (
+                dynamics.velocity(params.field, position, direction, params.v0),
+                dynamics.velocity(params.field, next_position, direction, params.v0),
+            )
+        hit, hit_fraction, entry = dynamics.first_entry(
+            position, next_position, target, params.target_radius, velocities, h
+        )
+        hit = hit & ~done
+        exits = ~done & ~hit & _outside(next_position, params)
+        position = jnp.where(done, position, jnp.where(hit, entry, next_position))
+        fraction = jnp.where(hit, (index + hit_fraction) / params.substeps, fraction)
+        return (position, arrived | hit, left | exits, fraction), None
+
+    initial = (state.position, jnp.bool_(False), jnp.bool_(False), jnp.float32(1.0))
+    (position, arrived, left, fraction), _ = jax.lax.scan(
+        substep, initial, jnp.arange(params.substeps)
+    )
+    used = jnp.where(arrived, fraction, 1.0)
+    next_state = EnvState(
+        position=position, step=state.step + 1, time=state.time + used * params.dt
+    )
+    step_cost = params.reward_step * (used if params.charge_partial_step else 1.0)
+    reward = (
+        step_cost
+        + jnp.where(arrived, params.reward_goal, 0.0)
+        + jnp.where(left, params.boundary_penalty, 0.0)
+    )
+    terminated = arrived | left
+    truncated = ~terminated & (next_state.step >= params.max_steps)
+    info = {
+        "arrived": arrived,
+        "left_domain": left,
+        "arrival_time": jnp.where(arrived, next_state.time, jnp.inf),
+    }
+    return cell_index(position, params), next_state, reward, terminated, truncated, info
+
+
+class Trajectory(NamedTuple):
+    """One masked episode of at most ``max_steps`` steps.
+
+    Attributes:
+        positions: (max_steps + 1, 2) positions after 0, 1, ... steps, held at the final one.
+        actions: (max_steps,) actions taken (0 after the end).
+        rewards: (max_steps,) rewards (0 after the end).
+        live: (max_steps,) whether each step belonged to the episode.
+        length: number of steps taken.
+        arrived: whether the target was reached.
+        left_domain: whether the particle left the domain.
+        time: elapsed continuous time at the end (the exact arrival time if it arrived).
+        total_reward: sum of the rewards.
+    """
+
+    positions: Array
+    actions: Array
+    rewards: Array
+    live: Array
+    length: Array
+    arrived: Array
+    left_domain: Array
+    time: Array
+    total_reward: Array
+
+
+def rollout(key: Array, params: EnvParams, policy) -> Trajectory:
+    """Runs one episode with ``policy(key, obs) -> action`` for up to ``max_steps`` steps.
+
+    A fixed-length ``lax.scan``: after the episode ends the state is held and nothing more
+    is recorded, so the function is jittable and vmappable (over keys or params).
+
+    Args:
+        key: PRNG key, split for the policy at each step.
+        params: the environment.
+        policy: pure function of (key, obs) returning an integer action.
+
+    Returns:
+        A ``Trajectory``.
+    """
+    obs, state = reset(key, params)
+
+    def one_step(carry, step_key):
+        obs, state, done, arrived, left = carry
+        policy_key, env_key = jax.random.split(step_key)
+        action = policy(policy_key, obs)
+        next_obs, next_state, reward, terminated, _, info = step(env_key, state, action, params)
+        live = ~done
+        state = jax.tree.map(lambda new, old: jnp.where(live, new, old), next_state, state)
+        obs = jnp.where(live, next_obs, obs)
+        arrived = arrived | (live & info["arrived"])
+        left = left | (live & info["left_domain"])
+        record = (state.position, jnp.where(live, action, 0), jnp.where(live, reward, 0.0), live)
+        return (obs, state, done | terminated, arrived, left), record
+
+    keys = jax.random.split(key, params.max_steps)
+    initial = (obs, state, jnp.bool_(False), jnp.bool_(False), jnp.bool_(False))
+    (_, state, _, arrived, left), (positions, actions, rewards, live) = jax.lax.scan(
+        one_step, initial, keys
+    )
+    start = jnp.asarray(params.start, dtype=jnp.float32)[None]
+    positions = jnp.concatenate([start, positions])
+    return Trajectory(
+        positions=positions,
+        actions=actions,
+        rewards=rewards,
+        live=live,
+        length=state.step,
+        arrived=arrived,
+        left_domain=left,
+        time=state.time,
+        total_reward=rewards.sum(),
+    )

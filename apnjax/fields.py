@@ -1,0 +1,427 @@
+"""External fields f(r): the flow or force that carries the particle, dr/dt = v0 n + f(r).
+
+A field is a frozen dataclass registered as a JAX pytree and called as ``field(r)``. Its
+numbers (the strength ``k``, gridded values) are pytree leaves, so a field passes through
+``jit`` and ``vmap`` like any array and ``k`` can be swept with ``vmap``; what fixes shapes or
+code paths (a user's function, periodicity) is static.
+
+``r`` may be a single position of shape (2,) or a batch of shape (..., 2); the result has the
+same shape.
+
+Constructors:
+    linear(k): the linear flow f = (k x, 0).
+    shear(k): the shear (Poiseuille) flow f = (k (1 - y^2), 0).
+    grf(alpha, k, seed): the force -k grad U of a Gaussian random potential U.
+    from_grid(fx, fy, x, y): a field sampled on a regular grid (PIV or CFD data).
+    from_potential(U, x, y): the force -k grad U of a potential sampled on a regular grid.
+    from_callable(fn, params): any jittable function of r (and of a parameter pytree).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.ndimage import map_coordinates
+
+from apnjax import _checks
+
+Array = jax.Array
+
+# Derivatives of a gridded potential: per unit length of the domain, or per grid node.
+GRADIENT_UNITS = ("length", "node")
+
+
+def pytree_dataclass(cls):
+    """Makes ``cls`` a frozen dataclass and a JAX pytree.
+
+    Fields declared with ``dataclasses.field(metadata={"static": True})`` become static
+    (part of the tree structure, hashed by ``jit``); all others are leaves.
+    """
+    return jax.tree_util.register_dataclass(dataclasses.dataclass(frozen=True)(cls))
+
+
+def static(**kwargs):
+    """A dataclass field that is static for JAX (a Python value, not a leaf)."""
+    return dataclasses.field(metadata={"static": True}, **kwargs)
+
+
+class Field:
+    """Base class of all fields: ``field(r)`` returns f(r) with the shape of ``r``."""
+
+    def __call__(self, r: Array) -> Array:
+        raise NotImplementedError
+
+
+def _components(fx: Array, fy: Array) -> Array:
+    return jnp.stack(jnp.broadcast_arrays(fx, fy), axis=-1)
+
+
+@pytree_dataclass
+class LinearFlow(Field):
+    """The linear flow f(r) = (k x, 0).
+
+    Attributes:
+        k: strength (shear rate) in units of v0 per unit length.
+    """
+
+    k: Any
+
+    def __call__(self, r: Array) -> Array:
+        r = jnp.asarray(r)
+        return _components(self.k * r[..., 0], jnp.zeros_like(r[..., 1]))
+
+
+@pytree_dataclass
+class ShearFlow(Field):
+    """The plane Poiseuille (shear) flow f(r) = (k (1 - y^2), 0), walls at y = +-1.
+
+    Attributes:
+        k: centre-line speed in units of v0 (negative: the flow runs towards -x).
+    """
+
+    k: Any
+
+    def __call__(self, r: Array) -> Array:
+        r = jnp.asarray(r)
+        return _components(self.k * (1.0 - r[..., 1] ** 2), jnp.zeros_like(r[..., 0]))
+
+
+@pytree_dataclass
+class GridField(Field):
+    """A field known at the nodes of a regular grid, bilinearly interpolated in between.
+
+    The value at r is ``k`` times the bilinear interpolation of ``values`` (node (i, j) sits at
+    ``lower + (i, j) * spacing``). Outside the grid the field is periodic when ``periodic``
+    is true, and otherwise continues with the value of the nearest edge node.
+
+    Attributes:
+        values: array (2, nx, ny) of the field at the nodes, before the factor ``k``;
+            ``values[0]`` is f_x, ``values[1]`` is f_y, indexed [i_x, i_y].
+        lower: array (2,), the position of node (0, 0).
+        spacing: array (2,), the node spacing in x and y (> 0).
+        k: overall strength multiplying ``values``.
+        potential: optional array (nx, ny): the potential U with values = -grad U, kept for
+            plots (None for flows).
+        periodic: whether the grid tiles the plane periodically (a GRF does).
+    """
+
+    values: Any
+    lower: Any
+    spacing: Any
+    k: Any = 1.0
+    potential: Any = None
+    periodic: bool = static(default=False)
+
+    def __post_init__(self):
+        values = _checks.concrete(self.values)
+        if values is not None:
+            if values.ndim != 3 or values.shape[0] != 2 or min(values.shape[1:]) < 2:
+                raise ValueError(
+                    "GridField.values must have shape (2, nx, ny) with nx, ny >= 2, "
+                    f"got {values.shape}"
+                )
+            _checks.finite("GridField.values", values)
+            potential = _checks.concrete(self.potential)
+            if potential is not None and potential.shape != values.shape[1:]:
+                raise ValueError(
+                    f"GridField.potential must have shape {values.shape[1:]} like the values, "
+                    f"got {potential.shape}"
+                )
+        _checks.positive("GridField.spacing", self.spacing)
+        _checks.finite("GridField.lower", self.lower)
+        _checks.finite("GridField.k", self.k)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """The number of nodes (nx, ny)."""
+        return tuple(np.shape(self.values)[1:])
+
+    def node_coordinates(self) -> tuple[Array, Array]:
+        """Returns the 1-D node coordinates (x of shape (nx,), y of shape (ny,))."""
+        nx, ny = self.shape
+        lower, spacing = jnp.asarray(self.lower), jnp.asarray(self.spacing)
+        return lower[0] + spacing[0] * jnp.arange(nx), lower[1] + spacing[1] * jnp.arange(ny)
+
+    def _interpolate(self, grid: Array, r: Array) -> Array:
+        coordinates = (r - jnp.asarray(self.lower)) / jnp.asarray(self.spacing)
+        mode = "wrap" if self.periodic else "nearest"
+        return map_coordinates(
+            grid, [coordinates[..., 0], coordinates[..., 1]], order=1, mode=mode
+        )
+
+    def __call__(self, r: Array) -> Array:
+        r = jnp.asarray(r)
+        values = jnp.asarray(self.values)
+        return self.k * _components(
+            self._interpolate(values[0], r), self._interpolate(values[1], r)
+        )
+
+    def potential_at(self, r: Array) -> Array:
+        """Interpolates ``k`` times the stored potential at r (shape (2,) or (..., 2))."""
+        if self.potential is None:
+            raise ValueError("this GridField has no potential (it was made from field values)")
+        return self.k * self._interpolate(jnp.asarray(self.potential), jnp.asarray(r))
+
+
+@pytree_dataclass
+class CallableField(Field):
+    """A field given by a user's jittable function.
+
+    Attributes:
+        fn: ``fn(r)`` or, when ``params`` is not None, ``fn(r, params)``, taking one position
+            of shape (2,) and returning f(r) of shape (2,). Static: a new function compiles anew.
+        params: a pytree of parameters (vmappable, e.g. a strength to sweep), or None.
+    """
+
+    fn: Callable = static()
+    params: Any = None
+
+    def _single(self, r: Array) -> Array:
+        return self.fn(r) if self.params is None else self.fn(r, self.params)
+
+    def __call__(self, r: Array) -> Array:
+        r = jnp.asarray(r)
+        if r.ndim == 1:
+            return self._single(r)
+        flat = r.reshape(-1, 2)
+        return jax.vmap(self._single)(flat).reshape(r.shape)
+
+
+def linear(k: float) -> LinearFlow:
+    """The linear flow f = (k x, 0) of the paper (Fig. 3a, b).
+
+    Args:
+        k: strength in units of v0 per unit length (any real number).
+
+    Returns:
+        A ``LinearFlow``.
+    """
+    _checks.finite("k", k)
+    return LinearFlow(k=k)
+
+
+def shear(k: float) -> ShearFlow:
+    """The shear flow f = (k (1 - y^2), 0) of the paper (Fig. 3c, d).
+
+    Args:
+        k: centre-line speed in units of v0 (the paper uses k < 0).
+
+    Returns:
+        A ``ShearFlow``.
+    """
+    _checks.finite("k", k)
+    return ShearFlow(k=k)
+
+
+def _node_axes(x, y) -> tuple[np.ndarray, np.ndarray]:
+    axes = []
+    for name, coordinate in (("x", x), ("y", y)):
+        coordinate = np.asarray(coordinate, dtype=np.float64)
+        if coordinate.ndim != 1 or coordinate.size < 2:
+            raise ValueError(
+                f"{name} must be a 1-D array of at least 2 node coordinates, "
+                f"got shape {coordinate.shape}"
+            )
+        _checks.finite(name, coordinate)
+        steps = np.diff(coordinate)
+        if not np.all(steps > 0) or not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
+            raise ValueError(f"{name} must be strictly increasing with uniform spacing")
+        axes.append(coordinate)
+    return axes[0], axes[1]
+
+
+def _grid_arrays(names, arrays, x, y) -> list[np.ndarray]:
+    expected = (len(x), len(y))
+    out = []
+    for name, array in zip(names, arrays, strict=True):
+        array = np.asarray(array, dtype=np.float64)
+        if array.shape != expected:
+            raise ValueError(
+                f"{name} must have shape (len(x), len(y)) = {expected} (indexing [i_x, i_y], "
+                f"i.e. meshgrid(x, y, indexing='ij')), got {array.shape}"
+            )
+        _checks.finite(name, array)
+        out.append(array)
+    return out
+
+
+def from_grid(fx, fy, x, y, *, k: float = 1.0, periodic: bool = False) -> GridField:
+    """A field sampled on a regular grid, e.g. PIV or CFD velocity data.
+
+    Args:
+        fx: array (len(x), len(y)) of f_x at the nodes, indexed [i_x, i_y].
+        fy: array (len(x), len(y)) of f_y at the nodes.
+        x: 1-D increasing, uniformly spaced node coordinates along x (at least 2).
+        y: 1-D increasing, uniformly spaced node coordinates along y (at least 2).
+        k: factor multiplying the data (vmappable).
+        periodic: treat the data as one period of a periodic field (then the node after the
+            last one is the first one again).
+
+    Returns:
+        A ``GridField`` interpolating the data bilinearly.
+
+    Raises:
+        ValueError: mismatched shapes, non-uniform coordinates, or NaN/inf in the data.
+    """
+    x, y = _node_axes(x, y)
+    fx, fy = _grid_arrays(("fx", "fy"), (fx, fy), x, y)
+    _checks.finite("k", k)
+    return GridField(
+        values=jnp.asarray(np.stack([fx, fy]), dtype=jnp.float32),
+        lower=jnp.asarray([x[0], y[0]], dtype=jnp.float32),
+        spacing=jnp.asarray([x[1] - x[0], y[1] - y[0]], dtype=jnp.float32),
+        k=k,
+        periodic=periodic,
+    )
+
+
+def _minus_gradient(potential: np.ndarray, spacing, periodic: bool) -> np.ndarray:
+    """-grad U by second-order central differences (one-sided at open edges)."""
+    if periodic:
+        return -np.stack(
+            [
+                (np.roll(potential, -1, axis) - np.roll(potential, 1, axis)) / (2 * step)
+                for axis, step in enumerate(spacing)
+            ]
+        )
+    return -np.stack(np.gradient(potential, *spacing, edge_order=2))
+
+
+def from_potential(
+    potential,
+    x,
+    y,
+    *,
+    k: float = 1.0,
+    periodic: bool = False,
+    gradient_units: str = "length",
+) -> GridField:
+    """The force f = -k grad U of a potential U sampled on a regular grid.
+
+    Args:
+        potential: array (len(x), len(y)) of U at the nodes, indexed [i_x, i_y].
+        x: 1-D increasing, uniformly spaced node coordinates along x.
+        y: 1-D increasing, uniformly spaced node coordinates along y.
+        k: force strength (vmappable).
+        periodic: the potential is one period of a periodic function (central differences
+            wrap around; interpolation wraps too).
+        gradient_units: ``"length"`` takes derivatives per unit length of the domain (the
+            physical force); ``"node"`` takes them per grid node (differences of neighbouring
+            values), which is weaker by the node spacing.
+
+    Returns:
+        A ``GridField`` that keeps ``potential`` for plotting.
+    """
+    _checks.one_of("gradient_units", gradient_units, GRADIENT_UNITS)
+    x, y = _node_axes(x, y)
+    (potential,) = _grid_arrays(("potential",), (potential,), x, y)
+    _checks.finite("k", k)
+    spacing = np.array([x[1] - x[0], y[1] - y[0]])
+    derivative_spacing = spacing if gradient_units == "length" else np.ones(2)
+    force = _minus_gradient(potential, derivative_spacing, periodic)
+    return GridField(
+        values=jnp.asarray(force, dtype=jnp.float32),
+        lower=jnp.asarray([x[0], y[0]], dtype=jnp.float32),
+        spacing=jnp.asarray(spacing, dtype=jnp.float32),
+        k=k,
+        potential=jnp.asarray(potential, dtype=jnp.float32),
+        periodic=periodic,
+    )
+
+
+def gaussian_random_potential(alpha: float, seed: int, n: int = 500) -> np.ndarray:
+    """A periodic Gaussian random potential on an n x n grid, rescaled to [-1, 1].
+
+    The SI's recipe: white Gaussian noise, Fourier transformed, multiplied by the square root
+    of the power spectrum P(q) ~ q^-alpha (the q = 0 mode removed), transformed back, and
+    rescaled affinely so that its minimum is -1 and its maximum +1.
+
+    Args:
+        alpha: spectral exponent (> 0); larger alpha gives smoother potentials.
+        seed: integer seed of NumPy's default generator; the same seed gives the same
+            potential on every machine.
+        n: nodes per side (>= 2).
+
+    Returns:
+        A float64 array (n, n), indexed [i_x, i_y].
+    """
+    _checks.positive("alpha", alpha)
+    _checks.integer_at_least("seed", seed, 0)
+    _checks.integer_at_least("n", n, 2)
+    noise = np.random.default_rng(seed).standard_normal((n, n))
+    frequency = np.fft.fftfreq(n)
+    q = np.hypot(frequency[:, None], frequency[None, :])
+    amplitude = np.zeros_like(q)
+    amplitude[q > 0] = q[q > 0] ** (-alpha / 2.0)
+    potential = np.real(np.fft.ifft2(np.fft.fft2(noise) * amplitude))
+    low, high = potential.min(), potential.max()
+    return 2.0 * (potential - low) / (high - low) - 1.0
+
+
+def grf(
+    alpha: float,
+    k: float,
+    seed: int,
+    n: int = 500,
+    domain: tuple[float, float, float, float] = (0.0, 10.0, 0.0, 10.0),
+    gradient_units: str = "length",
+) -> GridField:
+    """The force f = -k grad U of a Gaussian random potential, as in the paper (Fig. 3e, f).
+
+    U is made by ``gaussian_random_potential(alpha, seed, n)`` and laid periodically over the
+    domain: node (i, j) sits at (x_min + i Lx / n, y_min + j Ly / n), so the n nodes span one
+    period. The force is taken by central finite differences.
+
+    Args:
+        alpha: spectral exponent of the power spectrum ~ q^-alpha (paper: 2 and 4).
+        k: force strength (vmappable).
+        seed: integer seed; the same seed gives the same potential.
+        n: nodes per side (paper: 500).
+        domain: (x_min, x_max, y_min, y_max) covered by one period.
+        gradient_units: ``"length"`` (default; the physical force -k dU/dx) or ``"node"``
+            (differences per node, weaker by the spacing Lx / n). The SI does not say which it
+            used; see ``from_potential``.
+
+    Returns:
+        A periodic ``GridField`` whose ``potential`` holds U in [-1, 1].
+    """
+    x_min, x_max, y_min, y_max = (float(v) for v in domain)
+    if not (x_max > x_min and y_max > y_min):
+        raise ValueError(f"domain must be (x_min, x_max, y_min, y_max) with max > min, got {domain}")
+    potential = gaussian_random_potential(alpha, seed, n)
+    x = x_min + (x_max - x_min) / n * np.arange(n)
+    y = y_min + (y_max - y_min) / n * np.arange(n)
+    return from_potential(
+        potential, x, y, k=k, periodic=True, gradient_units=gradient_units
+    )
+
+
+def from_callable(fn: Callable, params: Any = None) -> CallableField:
+    """A field from any jittable function.
+
+    Args:
+        fn: ``fn(r)`` (or ``fn(r, params)`` when ``params`` is given) mapping a position of
+            shape (2,) to f(r) of shape (2,), written with ``jax.numpy``.
+        params: optional pytree of parameters passed to ``fn`` (vmappable).
+
+    Returns:
+        A ``CallableField``.
+
+    Raises:
+        TypeError: ``fn`` is not callable or does not return an array of shape (2,).
+    """
+    if not callable(fn):
+        raise TypeError(f"fn must be callable, got {type(fn).__name__}")
+    field = CallableField(fn=fn, params=params)
+    try:
+        out = jax.eval_shape(field._single, jax.ShapeDtypeStruct((2,), jnp.float32))
+    except Exception as error:  # the user's function failed to trace: say where
+        raise TypeError(f"fn could not be evaluated on a position of shape (2,): {error}") from error
+    if getattr(out, "shape", None) != (2,):
+        raise TypeError(f"fn must return an array of shape (2,), got {getattr(out, 'shape', out)}")
+    return field
