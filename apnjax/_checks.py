@@ -17,6 +17,9 @@ def concrete(value):
     """Returns ``value`` as a NumPy array, or ``None`` when it is not a concrete number."""
     if value is None or isinstance(value, jax.core.Tracer):
         return None
+    if isinstance(value, (tuple, list)):
+        parts = [concrete(part) for part in value]
+        return None if any(part is None for part in parts) else np.asarray(parts)
     if isinstance(value, (numbers.Number, np.ndarray, np.generic, jax.Array)):
         array = np.asarray(value)
         if np.issubdtype(array.dtype, np.number) or array.dtype == bool:

@@ -127,7 +127,8 @@ class EnvParams:
     def cell_size(self) -> Array:
         """The (width, height) of one observation cell."""
         x_min, x_max, y_min, y_max = self.domain
-        return jnp.array([(x_max - x_min) / self.resolution[0], (y_max - y_min) / self.resolution[1]])
+        nx, ny = self.resolution
+        return jnp.array([(x_max - x_min) / nx, (y_max - y_min) / ny])
 
 
 class EnvState(NamedTuple):

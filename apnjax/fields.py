@@ -392,7 +392,9 @@ def grf(
     """
     x_min, x_max, y_min, y_max = (float(v) for v in domain)
     if not (x_max > x_min and y_max > y_min):
-        raise ValueError(f"domain must be (x_min, x_max, y_min, y_max) with max > min, got {domain}")
+        raise ValueError(
+            f"domain must be (x_min, x_max, y_min, y_max) with max > min, got {domain}"
+        )
     potential = gaussian_random_potential(alpha, seed, n)
     x = x_min + (x_max - x_min) / n * np.arange(n)
     y = y_min + (y_max - y_min) / n * np.arange(n)
@@ -421,7 +423,9 @@ def from_callable(fn: Callable, params: Any = None) -> CallableField:
     try:
         out = jax.eval_shape(field._single, jax.ShapeDtypeStruct((2,), jnp.float32))
     except Exception as error:  # the user's function failed to trace: say where
-        raise TypeError(f"fn could not be evaluated on a position of shape (2,): {error}") from error
-    if getattr(out, "shape", None) != (2,):
-        raise TypeError(f"fn must return an array of shape (2,), got {getattr(out, 'shape', out)}")
+        message = f"fn could not be evaluated on a position of shape (2,): {error}"
+        raise TypeError(message) from error
+    shape = getattr(out, "shape", out)
+    if shape != (2,):
+        raise TypeError(f"fn must return an array of shape (2,), got {shape}")
     return field

@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+
+from apnjax import PRESETS, env, fields, preset
+
+
+def test_all_eight_presets_build():
+    assert PRESETS == ("linear-I", "linear-II", "shear-I", "shear-II",
+                       "grf2-I", "grf2-II", "grf4-I", "grf4-II")
+    for name in PRESETS:
+        p = preset(name)
+        assert p.name == name and p.training_episodes >= 160_000
+        # One observation cell is one step size (Table B.1's resolution and step size).
+        np.testing.assert_allclose(p.env.cell_size(), p.env.dt * p.env.v0, rtol=1e-5)
+        assert "nferred" in p.description or "as" in p.description
+
+
+@pytest.mark.parametrize(
+    ("name", "field_type", "k", "resolution", "dt"),
+    [
+        ("linear-I", fields.LinearFlow, 0.6, (53, 53), 0.1),
+        ("linear-II", fields.LinearFlow, 1.0, (53, 53), 0.1),
+        ("shear-I", fields.ShearFlow, -0.5, (38, 86), 0.025),
+        ("shear-II", fields.ShearFlow, -0.8, (38, 86), 0.025),
+        ("grf2-I", fields.GridField, 0.25, (50, 50), 0.2),
+        ("grf4-II", fields.GridField, 1.5, (50, 50), 0.2),
+    ],
+)
+def test_table_b1_values(name, field_type, k, resolution, dt):
+    p = preset(name).env
+    assert isinstance(p.field, field_type)
+    assert p.field.k == k and p.resolution == resolution and p.dt == dt
+    assert p.n_headings == 60 and p.reward_step == -0.1
+
+
+def test_grf_alpha4_rewards():
+    p = preset("grf4-I").env
+    assert p.reward_goal == 20.0
+    assert p.boundary_penalty == pytest.approx(2 * p.max_steps * -0.1)
+    assert preset("grf2-I").env.boundary_penalty == pytest.approx(p.max_steps * -0.1)
+    assert preset("grf2-I").env.field.shape == (500, 500)
+
+
+def test_linear_start_and_target():
+    p = preset("linear-II").env
+    assert p.start == (0.0, 0.0) and p.target == (5.0, 5.0)
+    assert int(env.cell_index(np.asarray(p.start, np.float32), p)) == 1 * 53 + 1
+
+
+def test_unknown_preset_names_the_choices():
+    with pytest.raises(ValueError, match="unknown preset 'linear-3'; choose one of linear-I"):
+        preset("linear-3")
