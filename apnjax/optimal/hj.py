@@ -1,0 +1,348 @@
+"""A ground truth for any field: the Hamilton-Jacobi time-to-reach map and its optimal path.
+
+The set of points that can reach the target ball within a time tau is the zero sublevel set
+of V(r, -tau), where V solves the backward reachability equation
+
+    dV/dt + min(0, f . grad V - v0 |grad V|) = 0,   V(r, 0) = |r - target| - radius,
+
+the level-set form of the front dphi/dt + v0 |grad phi| + f . grad phi = 0. It is solved with
+``hj_reachability`` (upwind WENO/ENO differences, TVD Runge-Kutta in time, Lax-Friedrichs
+dissipation) on a regular grid over the domain; nothing is assumed about the field's
+strength, so flows faster than v0 (where fast marching on a Randers metric fails) work.
+Recording when V turns non-positive at every node gives the time-to-reach map T(r). The
+optimal feedback heading is n = -grad T / |grad T|, the opposite of the front's normal; it
+is taken from grad V when the front passes each node, because V stays smooth at the edge of
+the region that can reach the ball, where T jumps to inf and optimal paths in strong flows
+run close by.
+
+The reported optimum comes with a certificate: the feedback heading is flown from the start
+in the true field with the environment's integrator (``apnjax.dynamics.rk4_step``, heading
+held over each step) and the time it really takes to enter the ball is measured. A flown
+path is a real one, so its time can only be above T*; its agreement with the grid's T is the
+evidence that the grid resolves the field (on rough fields it may not: compare grids). Where
+the optimum skirts the edge of the reachable region (strong flows), a coarse grid's heading
+can miss the ball and the flown time is inf: the linear flow with k = 1 needs about 201
+nodes a side.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.ndimage import map_coordinates
+
+from apnjax import _checks, dynamics
+from apnjax.fields import Field
+
+# hj_reachability's schemes by name: spatial order / TVD Runge-Kutta order.
+ACCURACIES = ("low", "medium", "high", "very_high")
+# The map is computed until the front has passed the start by this fraction of T*, so that
+# the nodes around the start, which the path's first steps need, hold arrival times.
+_OVERRUN = 0.05
+_FLIGHT_BLOCK = 1024
+# Default limit of the march, in domain diagonals at v0. Numerical dissipation lets the front
+# creep on where it physically stalls, so an unreachable start costs the whole march.
+_DIAGONALS = 4.0
+
+
+class HJSolution(NamedTuple):
+    """The HJ ground truth for one start and target ball.
+
+    Attributes:
+        time: T*, the time-to-reach at the start interpolated from the grid solution
+            (inf if the front did not reach the start within ``max_time``).
+        path: (n, 2) the certificate path: the optimal feedback heading flown from the start
+            in the true field, ending where it enters the ball (or where it stopped);
+            empty (0, 2) if unreachable.
+        reachable: whether the front reached the start within ``max_time``.
+        flown_time: the time the certificate path takes to enter the ball (inf if it left
+            the domain or ran out of steps first).
+        headings: (n - 1,) heading psi (radians) held over each flown step.
+        arrival_times: (nx, ny) time-to-reach the ball from every node (0 inside, inf where
+            the front had not arrived when the solve stopped).
+        x: (nx,) node coordinates along x.
+        y: (ny,) node coordinates along y.
+    """
+
+    time: float
+    path: np.ndarray
+    reachable: bool
+    flown_time: float
+    headings: np.ndarray
+    arrival_times: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+
+
+def _particle_dynamics(field: Field, v0):
+    """dr/dt = f(r) + v0 u, |u| <= 1, as hj_reachability dynamics (control minimises V)."""
+    import hj_reachability
+
+    class Particle(hj_reachability.ControlAndDisturbanceAffineDynamics):
+        def __init__(self):
+            super().__init__(
+                control_mode="min",
+                disturbance_mode="max",
+                control_space=hj_reachability.sets.Ball(jnp.zeros(2), 1.0),
+                disturbance_space=hj_reachability.sets.Box(jnp.zeros(1), jnp.zeros(1)),  # none
+            )
+
+        def open_loop_dynamics(self, state, time):
+            return field(state)
+
+        def control_jacobian(self, state, time):
+            return v0 * jnp.eye(2)
+
+        def disturbance_jacobian(self, state, time):
+            return jnp.zeros((2, 1))
+
+    return Particle()
+
+
+@functools.partial(jax.jit, static_argnames=("shape", "accuracy"))
+def _time_to_reach(field, v0, lower, upper, center, radius, start, max_time, shape, accuracy):
+    """Marches the front out of the ball.
+
+    Returns the arrival map (nx, ny), the front's outward normal at each node when it
+    arrived there (nx, ny, 2; zero where it never did) and T at the start.
+    """
+    import hj_reachability
+
+    grid = hj_reachability.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj_reachability.sets.Box(lower, upper), shape
+    )
+    particle = _particle_dynamics(field, v0)
+    settings = hj_reachability.SolverSettings.with_accuracy(
+        accuracy, hamiltonian_postprocessor=hj_reachability.solver.backwards_reachable_tube
+    )
+    values = jnp.linalg.norm(grid.states - center, axis=-1) - radius
+    inside = values <= 0
+    arrival = jnp.where(inside, 0.0, jnp.inf)
+    normal = jnp.where(inside[..., None], grid.grad_values(values), 0.0)
+
+    def crossing_time(t0, t1, v0_, v1_):
+        # tau at which V crosses 0 between two solver steps (V linear in between).
+        return -t0 + (t0 - t1) * v0_ / jnp.maximum(v0_ - v1_, 1e-30)
+
+    # The front has stalled (nothing more can reach the ball in the domain) once no node has
+    # been reached for as long again as it took to reach the last one, plus a few cells' time.
+    stall = 4.0 * jnp.min(jnp.asarray(grid.spacings)) / v0
+
+    def running(carry):
+        t, _, _, _, start_time, latest = carry
+        return (-t < max_time) & (-t < (1 + _OVERRUN) * start_time) & (-t < 2 * latest + stall)
+
+    def advance(carry):
+        t, values, arrival, normal, start_time, latest = carry
+        t1, values1 = settings.time_integrator(settings, particle, grid, t, values, -max_time)
+        arrived = (values > 0) & (values1 <= 0)
+        arrival = jnp.where(arrived, crossing_time(t, t1, values, values1), arrival)
+        # The front's normal is the optimal heading's opposite; V stays smooth where T
+        # does not (at the edge of the region that can reach the ball), so record it here.
+        normal = jnp.where(arrived[..., None], grid.grad_values(values1), normal)
+        at_start, at_start1 = grid.interpolate(values, start), grid.interpolate(values1, start)
+        start_time = jnp.where(
+            jnp.isinf(start_time) & (at_start1 <= 0),
+            crossing_time(t, t1, at_start, at_start1),
+            start_time,
+        )
+        latest = jnp.where(jnp.any(arrived), -t1, latest)
+        return t1, values1, arrival, normal, start_time, latest
+
+    start_time = jnp.where(grid.interpolate(values, start) <= 0, 0.0, jnp.inf)
+    _, _, arrival, normal, start_time, _ = jax.lax.while_loop(
+        running, advance, (jnp.zeros(()), values, arrival, normal, start_time, jnp.zeros(()))
+    )
+    return arrival, normal, start_time
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps",))
+def _fly(field, descent, lower, spacing, upper, start, center, radius, v0, h, n_steps):
+    """Flies n = descent(r) / |descent(r)| with RK4 until the ball is entered.
+
+    Returns positions (n_steps + 1, 2) held after the end, headings (n_steps,), the number of
+    steps taken, whether it arrived, and the arrival time.
+    """
+
+    def feedback(r):
+        index = (r - lower) / spacing
+        direction = jnp.stack(
+            [
+                map_coordinates(component, [index[0:1], index[1:2]], order=1, mode="nearest")[0]
+                for component in descent
+            ]
+        )
+        return direction / jnp.maximum(jnp.linalg.norm(direction), 1e-30)
+
+    def one_step(carry, _):
+        r, done, time, steps, arrived = carry
+        direction = feedback(r)
+        r1 = dynamics.rk4_step(field, r, direction, v0, h)
+        velocities = (
+            dynamics.velocity(field, r, direction, v0),
+            dynamics.velocity(field, r1, direction, v0),
+        )
+        hit, fraction, point = dynamics.first_entry(r, r1, center, radius, velocities, h)
+        outside = jnp.any((r1 < lower) | (r1 > upper))
+        live = ~done
+        new_r = jnp.where(hit, point, r1)
+        carry = (
+            jnp.where(live, new_r, r),
+            done | hit | outside,
+            jnp.where(live, time + fraction * h, time),
+            steps + live,
+            arrived | (live & hit),
+        )
+        return carry, (carry[0], jnp.arctan2(direction[1], direction[0]))
+
+    initial = (start, jnp.bool_(False), jnp.zeros(()), jnp.int32(0), jnp.bool_(False))
+    (_, _, time, steps, arrived), (positions, headings) = jax.lax.scan(
+        one_step, initial, None, length=n_steps
+    )
+    return jnp.concatenate([start[None], positions]), headings, steps, arrived, time
+
+
+def _grid_shape(grid) -> tuple[int, int]:
+    shape = (grid, grid) if np.ndim(grid) == 0 else tuple(grid)
+    if len(shape) != 2:
+        raise ValueError(f"grid must be an integer or a pair (nx, ny), got {grid!r}")
+    for count in shape:
+        _checks.integer_at_least("grid", count, 8)
+    return int(shape[0]), int(shape[1])
+
+
+def _domain_box(domain) -> tuple[np.ndarray, np.ndarray]:
+    box = np.asarray(domain, dtype=np.float64)
+    if box.shape != (4,):
+        raise ValueError(f"domain must be (x_min, x_max, y_min, y_max), got {domain!r}")
+    _checks.finite("domain", box)
+    lower, upper = box[[0, 2]], box[[1, 3]]
+    if not np.all(upper > lower):
+        raise ValueError(f"domain must have x_max > x_min and y_max > y_min, got {domain!r}")
+    return lower, upper
+
+
+def hj(
+    field: Field,
+    domain,
+    start,
+    target,
+    *,
+    radius: float,
+    grid=201,
+    v0: float = 1.0,
+    accuracy: str = "very_high",
+    max_time: float | None = None,
+    flight_step: float | None = None,
+) -> HJSolution:
+    """The minimum time from ``start`` into the ball around ``target``, for any field.
+
+    The path is confined to the domain (as in the environment): the grid covers it and the
+    certificate flight stops if it leaves.
+
+    Args:
+        field: any ``apnjax.fields`` field (analytic, ``from_grid``, GRF, callable).
+        domain: (x_min, x_max, y_min, y_max) covered by the grid.
+        start: (x, y) start, inside the domain.
+        target: (x, y) centre of the target ball, inside the domain.
+        radius: radius of the target ball (> 0); a few grid spacings or more resolves it.
+        grid: nodes per side, or (nx, ny) (each >= 8). 201 reproduces the exact optima of the
+            linear and shear flows to about 0.1% (see ``benchmarks/optimal_convergence.py``).
+        v0: self-propulsion speed (> 0).
+        accuracy: hj_reachability's scheme: ``"low"`` (first order), ``"medium"`` (ENO2),
+            ``"high"`` (WENO3) or ``"very_high"`` (WENO5, default). Higher orders are
+            exact-er on smooth fields; on rough fields (GRF at the node scale) WENO5 can
+            create spurious reachable islands: compare with ``"low"`` and the flown time.
+        max_time: stop the front after this time (default: 4 domain diagonals at v0). A
+            start not reached by then is reported unreachable; as the front can creep on
+            numerically where it physically stalls, an unreachable start costs the whole
+            march (about max_time / (0.75 cell / (v0 + max |f|)) solver steps).
+        flight_step: time step of the certificate flight (default: half the time the
+            fastest speed on the grid needs to cross one cell).
+
+    Returns:
+        An ``HJSolution``.
+
+    Raises:
+        ValueError: bad domain/start/target/radius/grid/v0/accuracy/max_time, or a field
+            that is NaN or inf somewhere on the grid.
+    """
+    lower, upper = _domain_box(domain)
+    _checks.point_in_box("start", start, lower, upper)
+    _checks.point_in_box("target", target, lower, upper)
+    _checks.positive("radius", radius)
+    _checks.positive("v0", v0)
+    _checks.one_of("accuracy", accuracy, ACCURACIES)
+    shape = _grid_shape(grid)
+    if max_time is None:
+        max_time = _DIAGONALS * float(np.linalg.norm(upper - lower)) / float(v0)
+    _checks.positive("max_time", max_time)
+    if flight_step is not None:
+        _checks.positive("flight_step", flight_step)
+    start = np.asarray(start, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+
+    x = np.linspace(lower[0], upper[0], shape[0])
+    y = np.linspace(lower[1], upper[1], shape[1])
+    nodes = jnp.asarray(np.stack(np.meshgrid(x, y, indexing="ij"), axis=-1), dtype=jnp.float32)
+    flow = np.asarray(field(nodes))
+    if not np.all(np.isfinite(flow)):
+        bad = int(np.sum(~np.all(np.isfinite(flow), axis=-1)))
+        raise ValueError(f"field must be finite on the grid; it is NaN or inf at {bad} node(s)")
+
+    f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+    arrival, normal, start_time = _time_to_reach(
+        field,
+        f32(v0),
+        f32(lower),
+        f32(upper),
+        f32(target),
+        f32(radius),
+        f32(start),
+        f32(max_time),
+        shape,
+        accuracy,
+    )
+    arrival = np.asarray(arrival, dtype=np.float64)
+    time = float(start_time)
+    if not math.isfinite(time):
+        return HJSolution(
+            math.inf, np.zeros((0, 2)), False, math.inf, np.zeros((0,)), arrival, x, y
+        )
+
+    spacing = (upper - lower) / (np.array(shape) - 1)
+    descent = -jnp.moveaxis(normal, -1, 0)
+    if flight_step is None:
+        fastest = float(v0) + float(np.max(np.linalg.norm(flow, axis=-1)))
+        flight_step = 0.5 * float(np.min(spacing)) / fastest
+    # Room for three times T*, rounded up so that similar problems share one compilation.
+    n_steps = _FLIGHT_BLOCK * math.ceil((3.0 * time / flight_step + 16) / _FLIGHT_BLOCK)
+    positions, headings, steps, arrived, flown = _fly(
+        field,
+        descent,
+        f32(lower),
+        f32(spacing),
+        f32(upper),
+        f32(start),
+        f32(target),
+        f32(radius),
+        f32(v0),
+        f32(flight_step),
+        n_steps,
+    )
+    steps = int(steps)
+    return HJSolution(
+        time=time,
+        path=np.asarray(positions, dtype=np.float64)[: steps + 1],
+        reachable=True,
+        flown_time=float(flown) if bool(arrived) else math.inf,
+        headings=np.asarray(headings, dtype=np.float64)[:steps],
+        arrival_times=arrival,
+        x=x,
+        y=y,
+    )
