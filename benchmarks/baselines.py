@@ -18,13 +18,9 @@ import time
 import jax
 import numpy as np
 
-from apnjax import fields
+from apnjax import fields, optimal
 from apnjax.baselines import planners, qlearning
 
-# Optima from shared/reference/setups.md. Once apnjax.optimal exists, these are
-# apnjax.optimal.exact(field, start, target).time for the same fields and end points.
-LINEAR_OPTIMA = {0.35: 5.2396, 0.5: 5.0798}
-SHEAR_OPTIMUM = 2.353221  # point target (0, 1) from (0, -1), k = -0.8
 LINEAR_BOX = (-0.15, 5.15, -0.15, 5.15)  # the linear presets' domain
 START, TARGET, SPACING = (0.0, 0.0), (5.0, 5.0), 0.1
 
@@ -35,7 +31,8 @@ def run_planners():
     print(f"{'k':>5} {'stencil':>7} {'method':>8} {'planned':>8} {'flown':>8} {'T*':>7} "
           f"{'gap planned':>11} {'gap flown':>9} {'nodes':>5} {'s':>5}")
     shown = {}
-    for k, optimum in LINEAR_OPTIMA.items():
+    for k in (0.35, 0.5):
+        optimum = optimal.exact(fields.linear(k), START, TARGET).time
         for neighbours in planners.STENCILS:
             for method in planners.METHODS:
                 began = time.perf_counter()
@@ -74,10 +71,12 @@ def run_qlearning(n_steps: int, seeds: int):
           f"per seed {np.median(result.episodes):,.0f} (median), of which arrived "
           f"{np.median(result.arrivals):.0f} (median)")
     if arrived.any():
-        gaps = times / SHEAR_OPTIMUM - 1
+        optimum = optimal.exact(params.field, params.start, params.target,
+                                radius=params.target_radius).time
+        gaps = times / optimum - 1
         print(f"travel time of reaching paths: median {np.median(times):.3f}, min "
-              f"{times.min():.3f}, max {times.max():.3f}; gap to T* = {SHEAR_OPTIMUM} (point "
-              f"target, so a lower bound on the true gap to the ball): median "
+              f"{times.min():.3f}, max {times.max():.3f}; gap to the ball optimum T* = "
+              f"{optimum:.4f}: median "
               f"{np.median(gaps):+.1%}, min {gaps.min():+.1%}, max {gaps.max():+.1%}")
     print("seed  end        time    closest to target  x-range (optimum: +-0.160)")
     target = np.asarray(params.target)
