@@ -1,7 +1,14 @@
 """apnjax: learn and certify minimum-time paths of active particles in flow and force fields."""
 
-from apnjax import baselines, dynamics, env, fields, optimal
+from apnjax import baselines, config, dynamics, env, fields, optimal
+from apnjax.config import TrainConfig
+from apnjax.evaluate import evaluate
+from apnjax.io import load, save
 from apnjax.presets import PRESETS, Preset, preset
+from apnjax.train import make_train, resume, sweep, train
 
-__all__ = ["PRESETS", "Preset", "baselines", "dynamics", "env", "fields", "optimal", "preset"]
+__all__ = [
+    "PRESETS", "Preset", "TrainConfig", "baselines", "config", "dynamics", "env", "evaluate",
+    "fields", "load", "make_train", "optimal", "preset", "resume", "save", "sweep", "train",
+]
 __version__ = "0.1.0"

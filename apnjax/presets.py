@@ -12,8 +12,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
-from apnjax import fields
+from apnjax import _checks, fields
 from apnjax.env import EnvParams
+
+# How ``apnjax.train`` may train a preset: the paper's A2C or the fast mode (apnjax.config).
+TRAINING_MODES = ("paper", "fast")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,12 +28,15 @@ class Preset:
         env: the environment parameters.
         training_episodes: the paper's training length (Table B.1), in episodes.
         description: what the preset is and which of its values are inferred.
+        mode: how ``apnjax.train(preset)`` trains it: ``"paper"`` (the paper's A2C for
+            ``training_episodes`` episodes) or ``"fast"`` (see ``apnjax.config``).
     """
 
     name: str
     env: EnvParams
     training_episodes: int
     description: str
+    mode: str = "paper"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,22 +107,25 @@ _TABLE: dict[str, _Row] = {
 PRESETS: tuple[str, ...] = tuple(_TABLE)
 
 
-def preset(name: str) -> Preset:
+def preset(name: str, mode: str = "paper") -> Preset:
     """The configuration of one of the paper's environments.
 
     Args:
         name: one of ``PRESETS``: ``linear-I``, ``linear-II``, ``shear-I``, ``shear-II``,
             ``grf2-I``, ``grf2-II``, ``grf4-I``, ``grf4-II``.
+        mode: ``"paper"`` or ``"fast"``: how ``apnjax.train`` trains it.
 
     Returns:
-        A ``Preset`` whose ``env`` is ready for ``apnjax.env.reset``/``step``. Change any
-        value with ``dataclasses.replace(p.env, ...)``.
+        A ``Preset`` whose ``env`` is ready for ``apnjax.env.reset``/``step`` and which
+        ``apnjax.train`` accepts. Change any value with ``dataclasses.replace(p.env, ...)``;
+        for training settings use ``apnjax.config.from_preset(p, ...)``.
 
     Raises:
-        ValueError: unknown name.
+        ValueError: unknown name or mode.
     """
     if name not in _TABLE:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    _checks.one_of("mode", mode, TRAINING_MODES)
     row = _TABLE[name]
     env = EnvParams(
         field=row.make_field(),
@@ -130,4 +139,4 @@ def preset(name: str) -> Preset:
         resolution=row.resolution,
         max_steps=row.max_steps,
     )
-    return Preset(name, env, row.training_episodes, row.description)
+    return Preset(name, env, row.training_episodes, row.description, mode)

@@ -1,0 +1,136 @@
+"""The actor and critic networks of the paper, with a row-lookup first layer.
+
+The paper feeds the one-hot image of the agent's cell to both networks. A dense layer on a
+one-hot vector e_c is x @ W + b = W[c] + b, so the first layer here is that row lookup
+(``CellDense``): the same function, the same parameters (``kernel`` of shape (n_cells,
+features) and ``bias``, as in ``flax.linen.Dense``) and the same gradients, at a fraction of
+the cost. Its input is the integer cell index from ``apnjax.env``.
+
+Both networks are plain flax modules of the cell index; ``n_cells`` only sets the table's
+first dimension, so a module cloned with ``n_cells=m`` runs on a table of m gathered rows
+(``with_rows``), which is how the trainer updates only the rows of visited cells.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from apnjax import env as environment
+
+Array = jax.Array
+
+
+class CellDense(nn.Module):
+    """A dense layer applied to the one-hot encoding of a cell index, as a row lookup.
+
+    Attributes:
+        n_cells: number of cells (rows of the kernel).
+        features: output width.
+    """
+
+    n_cells: int
+    features: int
+
+    @nn.compact
+    def __call__(self, cells: Array) -> Array:
+        # Same initialisers as nn.Dense: lecun_normal sees fan_in = n_cells, as a dense layer
+        # on the one-hot input would.
+        kernel = self.param("kernel", nn.initializers.lecun_normal(),
+                            (self.n_cells, self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        return jnp.take(kernel, cells, axis=0) + bias
+
+
+class Actor(nn.Module):
+    """The policy: cell -> logits over the ``n_headings`` headings (softmax gives pi(a|s)).
+
+    Attributes:
+        n_cells: number of observation cells.
+        n_headings: number of actions.
+        hidden: widths of the hidden layers (paper: (250, 50)); ReLU activations.
+    """
+
+    n_cells: int
+    n_headings: int
+    hidden: tuple[int, ...] = (250, 50)
+
+    @nn.compact
+    def __call__(self, cells: Array) -> Array:
+        x = nn.relu(CellDense(self.n_cells, self.hidden[0], name="lookup")(cells))
+        for index, width in enumerate(self.hidden[1:], start=1):
+            x = nn.relu(nn.Dense(width, name=f"hidden_{index}")(x))
+        return nn.Dense(self.n_headings, name="logits")(x)
+
+
+class Critic(nn.Module):
+    """The value function: cell -> V(s), one hidden ReLU layer.
+
+    Attributes:
+        n_cells: number of observation cells.
+        hidden: width of the hidden layer (paper: the number of cells).
+    """
+
+    n_cells: int
+    hidden: int
+
+    @nn.compact
+    def __call__(self, cells: Array) -> Array:
+        x = nn.relu(CellDense(self.n_cells, self.hidden, name="lookup")(cells))
+        return nn.Dense(1, name="value")(x)[..., 0]
+
+
+def make_networks(env_params: environment.EnvParams, actor_hidden: tuple[int, ...],
+                  critic_hidden: int) -> tuple[Actor, Critic]:
+    """The actor and critic for an environment."""
+    actor = Actor(env_params.n_cells, env_params.n_headings, tuple(actor_hidden))
+    return actor, Critic(env_params.n_cells, critic_hidden)
+
+
+def table(variables) -> Array:
+    """The cell table (first-layer kernel, shape (n_cells, width)) of a network's variables."""
+    return variables["params"]["lookup"]["kernel"]
+
+
+def with_table(variables, kernel: Array):
+    """The variables with the cell table replaced by ``kernel`` (e.g. a few gathered rows)."""
+    params = dict(variables["params"])
+    params["lookup"] = {**params["lookup"], "kernel": kernel}
+    return {**variables, "params": params}
+
+
+def without_table(variables):
+    """The variables minus the cell table: the parameters shared by all cells."""
+    params = dict(variables["params"])
+    params["lookup"] = {k: v for k, v in params["lookup"].items() if k != "kernel"}
+    return {**variables, "params": params}
+
+
+def with_rows(module: nn.Module, variables, cells: Array) -> tuple[nn.Module, dict]:
+    """A network restricted to the rows of ``cells``: apply it to ``arange(len(cells))``.
+
+    Returns:
+        (module with ``n_cells = len(cells)``, variables whose table is ``table[cells]``);
+        gradients with respect to those variables are the gradients of the gathered rows.
+    """
+    rows = jnp.take(table(variables), cells, axis=0)
+    return module.clone(n_cells=cells.shape[0]), with_table(variables, rows)
+
+
+def greedy_rollout(actor: Actor, actor_params, env_params: environment.EnvParams):
+    """Runs the greedy (argmax) policy once from the start.
+
+    Args:
+        actor: the policy network.
+        actor_params: its variables.
+        env_params: the environment.
+
+    Returns:
+        An ``apnjax.env.Trajectory`` (the episode limit ends a policy that cycles).
+    """
+    def policy(key, obs):
+        del key
+        return jnp.argmax(actor.apply(actor_params, obs)).astype(jnp.int32)
+
+    return environment.rollout(jax.random.key(0), env_params, policy)

@@ -1,0 +1,224 @@
+"""Greedy evaluation of trained policies: arrival, exact travel time, path, and how far the
+path is from a reference (optimal) one.
+
+The greedy policy takes the most probable heading in every cell. It is deterministic, so one
+rollout in the environment (with its exact in-step arrival time) measures it; it lags the
+stochastic policy that was trained, which is why learning curves report it separately. The
+comparison with a reference is ``apnjax.optimal.optimality_gap``, applied to every seed.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apnjax.agents import networks
+from apnjax.config import TrainConfig, as_config
+from apnjax.env import Trajectory
+from apnjax.optimal.gap import optimality_gap
+from apnjax.train import TrainResult
+
+Array = jax.Array
+
+
+class Evaluation(NamedTuple):
+    """The greedy rollout of one policy (leading axes: those of the evaluated parameters).
+
+    Attributes:
+        reached: whether the path enters the target ball.
+        arrival_time: the exact time it does (inf if it does not).
+        steps: environment steps taken.
+        left_domain: whether it left the domain.
+        path: (max_steps + 1, 2) positions after 0, 1, ... steps, held at the last one.
+        trajectory: the full ``apnjax.env.Trajectory`` of the rollout.
+        relative_time_gap: (T - T*) / T* against the reference (inf if the path does not
+            arrive; nan without a reference).
+        mean_distance: mean distance of the path to the reference path, over its arc length
+            (nan without a reference).
+        max_distance: the largest distance of the path to the reference path (nan without).
+    """
+
+    reached: Array
+    arrival_time: Array
+    steps: Array
+    left_domain: Array
+    path: Array
+    trajectory: Trajectory
+    relative_time_gap: np.ndarray
+    mean_distance: np.ndarray
+    max_distance: np.ndarray
+
+
+@functools.partial(jax.jit, static_argnames="batch_ndim")
+def _greedy(params, cfg: TrainConfig, batch_ndim: int) -> Trajectory:
+    actor, _ = networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width)
+
+    def one(variables):
+        return networks.greedy_rollout(actor, variables, cfg.env)
+
+    for _ in range(batch_ndim):
+        one = jax.vmap(one)
+    return one(params)
+
+
+def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
+    """``optimality_gap`` of every trajectory of a batch: (gap, mean, max distance) arrays."""
+    batch_shape = np.shape(trajectories.length)
+    if reference is None:
+        nan = np.full(batch_shape, np.nan)
+        return nan, nan.copy(), nan.copy()
+    count = int(np.prod(batch_shape))
+    flat = jax.tree.map(lambda x: np.asarray(x).reshape(count, *x.shape[len(batch_shape):]),
+                        trajectories)
+    gaps = [optimality_gap(jax.tree.map(lambda x, i=i: x[i], flat), reference)
+            for i in range(count)]
+    return tuple(np.array([getattr(g, name) for g in gaps]).reshape(batch_shape)
+                 for name in ("relative_time_gap", "mean_distance", "max_distance"))
+
+
+def evaluate(result_or_params, config=None, reference=None) -> Evaluation:
+    """Rolls out the greedy policy of a training result or of actor parameters.
+
+    Args:
+        result_or_params: a ``TrainResult`` (every seed is evaluated) or actor variables,
+            optionally with leading batch axes (e.g. seeds).
+        config: the ``TrainConfig`` (or ``Preset``) the parameters belong to; defaults to the
+            result's; required for bare parameters. Evaluating in another config with the
+            same shapes (e.g. another field strength) is allowed.
+        reference: optional optimum to compare with, in any form
+            ``apnjax.optimal.optimality_gap`` accepts: a result with ``.time`` and ``.path``
+            (``apnjax.optimal.exact`` or ``hj``) or a pair ``(time, path)``.
+
+    Returns:
+        An ``Evaluation`` with the parameters' leading axes.
+
+    Raises:
+        ValueError: bare parameters without a config.
+    """
+    if isinstance(result_or_params, TrainResult):
+        params = result_or_params.params
+        cfg = result_or_params.config if config is None else as_config(config)
+    elif config is None:
+        raise ValueError("evaluate needs config= when given bare parameters")
+    else:
+        params, cfg = result_or_params, as_config(config)
+    trajectories = _greedy(params, cfg, batch_ndim=networks.table(params).ndim - 2)
+    gap, mean_distance, max_distance = _compare(trajectories, reference)
+    return Evaluation(
+        reached=trajectories.arrived,
+        arrival_time=jnp.where(trajectories.arrived, trajectories.time, jnp.inf),
+        steps=trajectories.length, left_domain=trajectories.left_domain,
+        path=trajectories.positions, trajectory=trajectories, relative_time_gap=gap,
+        mean_distance=mean_distance, max_distance=max_distance,
+    )
+
+
+class TrainingSummary(NamedTuple):
+    """The headline figures of a training run (see ``summarize``).
+
+    Attributes:
+        seeds: number of seeds.
+        reached: seeds whose final greedy path reaches the target.
+        median_time: median final greedy arrival time over all seeds (inf if half miss).
+        reference_time: the optimum it is compared with (nan if none was given).
+        median_gap: (median_time - reference_time) / reference_time (nan without one).
+        goal_update: first curve point at which at least ``fraction`` of the seeds reach the
+            target and the median greedy time is within ``tolerance`` of the reference
+            (without a reference: only the fraction); None if never.
+        goal_episodes: mean episodes per seed by then (None if never).
+        goal_seconds: wall-clock seconds by then, compilation included (None if never).
+        updates: updates done.
+        episodes: mean episodes per seed.
+        seconds: wall-clock seconds of the run, compilation included.
+        steps_per_second: live agent-steps per second, all seeds together, measured after
+            the first curve point (so without compilation); nan with a single point.
+        live_fraction: live / simulated environment steps over the run.
+        fraction, tolerance: the goal's settings.
+    """
+
+    seeds: int
+    reached: int
+    median_time: float
+    reference_time: float
+    median_gap: float
+    goal_update: int | None
+    goal_episodes: float | None
+    goal_seconds: float | None
+    updates: int
+    episodes: float
+    seconds: float
+    steps_per_second: float
+    live_fraction: float
+    fraction: float
+    tolerance: float
+
+
+def summarize(result: TrainResult, reference_time: float | None = None, fraction: float = 0.9,
+              tolerance: float = 0.02) -> TrainingSummary:
+    """The headline figures of a run: how many seeds arrive, how fast, and when.
+
+    Args:
+        result: a ``TrainResult``.
+        reference_time: the optimal travel time T* (e.g. ``apnjax.optimal.exact(...).time``).
+        fraction: share of seeds that must reach the target for the goal.
+        tolerance: largest relative gap of the median greedy time for the goal.
+
+    Returns:
+        A ``TrainingSummary``.
+    """
+    curves = jax.tree.map(np.asarray, result.curves)
+    times = curves.greedy_time  # (seeds, points)
+    seeds = times.shape[0]
+    reference = np.nan if reference_time is None else float(reference_time)
+    median = np.median(times, axis=0)
+    goal = np.mean(np.isfinite(times), axis=0) >= fraction
+    if reference_time is not None:
+        goal &= median <= reference * (1.0 + tolerance)
+    hit = int(np.argmax(goal)) if goal.any() else None
+    seconds = np.asarray(result.wall_seconds)
+    steps = curves.agent_steps.sum(axis=0).astype(np.float64)
+    rate = ((steps[-1] - steps[0]) / (seconds[-1] - seconds[0]) if len(seconds) > 1
+            else np.nan)
+    live = np.asarray(result.state.agent_steps, np.float64).sum()
+    simulated = np.asarray(result.state.simulated_steps, np.float64).sum()
+    return TrainingSummary(
+        seeds=seeds, reached=int(np.isfinite(times[:, -1]).sum()),
+        median_time=float(median[-1]), reference_time=reference,
+        median_gap=float((median[-1] - reference) / reference),
+        goal_update=None if hit is None else int(curves.update[0, hit]),
+        goal_episodes=None if hit is None else float(curves.episodes[:, hit].mean()),
+        goal_seconds=None if hit is None else float(seconds[hit]),
+        updates=int(curves.update[0, -1]), episodes=float(curves.episodes[:, -1].mean()),
+        seconds=float(seconds[-1]), steps_per_second=float(rate),
+        live_fraction=float(live / simulated), fraction=fraction, tolerance=tolerance,
+    )
+
+
+def format_summary(summary: TrainingSummary) -> str:
+    """A few lines of text for a ``TrainingSummary``."""
+    lines = [
+        f"greedy paths reaching the target: {summary.reached}/{summary.seeds}",
+        f"median greedy arrival time: {summary.median_time:.4f}"
+        + ("" if np.isnan(summary.reference_time) else
+           f" (optimum {summary.reference_time:.4f}, gap {100 * summary.median_gap:+.2f}%)"),
+    ]
+    goal = f"goal (>= {100 * summary.fraction:.0f}% of the seeds arrive"
+    goal += ")" if np.isnan(summary.reference_time) else (
+        f", median within {100 * summary.tolerance:g}% of the optimum)")
+    if summary.goal_update is None:
+        lines.append(f"{goal}: not reached in this run")
+    else:
+        lines.append(
+            f"{goal}: reached at update {summary.goal_update}, {summary.goal_episodes:.0f} "
+            f"episodes per seed, {summary.goal_seconds:.0f} s"
+        )
+    lines.append(
+        f"{summary.updates} updates, {summary.episodes:.0f} episodes per seed, "
+        f"{summary.seconds:.0f} s; {summary.steps_per_second:,.0f} live agent-steps/s; "
+        f"live fraction {summary.live_fraction:.2f}"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,109 @@
+"""Saving and loading training results.
+
+``save(result, path)`` writes the whole ``TrainResult`` -- parameters, optimiser states, the
+PRNG keys, the config and the curves -- so that ``load(path)`` gives back the same arrays bit
+for bit and ``apnjax.resume(load(path))`` continues exactly where training stopped. The file
+is written to a temporary file beside ``path`` and moved into place with ``os.replace``, so
+an interrupted save never leaves a truncated file.
+
+The format is a pickle of NumPy arrays and apnjax's own classes: load only files you trust
+(unpickling can run code), and note that a config holding a user function
+(``fields.from_callable``) can be saved only if that function is importable by name.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+_FORMAT = "apnjax.TrainResult"
+_VERSION = 1
+
+
+class _KeyData(NamedTuple):
+    """A typed PRNG key array, stored as its raw data and implementation name."""
+
+    data: np.ndarray
+    impl: str
+
+
+class _DeviceArray(NamedTuple):
+    """A JAX array, stored as NumPy (NumPy arrays of the result stay NumPy)."""
+
+    data: np.ndarray
+
+
+def _is_key(x) -> bool:
+    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _to_host(x):
+    if _is_key(x):
+        return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
+    return _DeviceArray(np.asarray(x)) if isinstance(x, jax.Array) else x
+
+
+def _to_device(x):
+    if isinstance(x, _KeyData):
+        return jax.random.wrap_key_data(x.data, impl=x.impl)
+    return jax.numpy.asarray(x.data) if isinstance(x, _DeviceArray) else x
+
+
+def save(result, path) -> None:
+    """Writes a ``TrainResult`` to ``path`` atomically.
+
+    Args:
+        result: the result of ``train``, ``sweep`` (one element) or ``resume``.
+        path: the file to write (its folder must exist); an existing file is replaced.
+
+    Raises:
+        TypeError: ``result`` is not a ``TrainResult``.
+    """
+    from apnjax.train import TrainResult
+
+    if not isinstance(result, TrainResult):
+        raise TypeError(f"save expects an apnjax TrainResult, got {type(result).__name__}")
+    host = jax.tree.map(_to_host, result, is_leaf=_is_key)
+    payload = {"format": _FORMAT, "version": _VERSION, "result": host}
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    handle, temporary = tempfile.mkstemp(prefix=".apnjax-", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(handle, "wb") as file:
+            pickle.dump(payload, file, protocol=pickle.HIGHEST_PROTOCOL)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        os.unlink(temporary)
+        raise
+
+
+def load(path):
+    """Reads a ``TrainResult`` written by ``save``.
+
+    Args:
+        path: the file.
+
+    Returns:
+        The ``TrainResult``, its arrays as JAX arrays.
+
+    Raises:
+        ValueError: the file is not an apnjax result.
+    """
+    with open(path, "rb") as file:
+        payload = pickle.load(file)
+    if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+        raise ValueError(f"{os.fspath(path)!r} is not an apnjax training result")
+    if payload.get("version") != _VERSION:
+        raise ValueError(
+            f"{os.fspath(path)!r} has format version {payload.get('version')}; this apnjax "
+            f"reads version {_VERSION}"
+        )
+    return jax.tree.map(_to_device, payload["result"],
+                        is_leaf=lambda x: isinstance(x, (_KeyData, _DeviceArray)))

@@ -1,0 +1,102 @@
+import importlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_train import OPTIMAL_TIME, SMALL, _fast
+
+from apnjax.agents import networks
+
+# The package exports functions named like these modules: import the modules by name.
+training = importlib.import_module("apnjax.train")
+evaluation = importlib.import_module("apnjax.evaluate")
+
+CFG = _fast()
+
+
+def _policy_heading(action, seed=0):
+    """Actor variables whose greedy action is ``action`` in every cell (by the output bias)."""
+    nets = training._networks(CFG)
+    variables = nets.actor.init(jax.random.key(seed), jnp.int32(0))
+    params = dict(variables["params"])
+    params["logits"] = {**params["logits"], "bias": jnp.zeros(8).at[action].set(50.0)}
+    return {"params": params}
+
+
+# The diagonal path from the start into the target ball, and where it enters it.
+START = np.array(SMALL.start)
+ENTRY = START + OPTIMAL_TIME * np.array([1.0, 1.0]) / np.sqrt(2)
+
+
+def test_greedy_diagonal_policy_is_optimal_with_zero_gap_and_distance():
+    evaluation_result = evaluation.evaluate(_policy_heading(1), CFG,
+                                            reference=(OPTIMAL_TIME, np.stack([START, ENTRY])))
+    assert bool(evaluation_result.reached) and int(evaluation_result.steps) == 5
+    assert float(evaluation_result.arrival_time) == pytest.approx(OPTIMAL_TIME, abs=1e-5)
+    assert abs(float(evaluation_result.relative_time_gap)) < 1e-4
+    assert float(evaluation_result.max_distance) < 1e-5
+    np.testing.assert_allclose(evaluation_result.path[5], ENTRY, atol=1e-5)
+
+
+def test_distance_to_a_parallel_reference_is_its_offset():
+    offset = 0.03
+    normal = np.array([1.0, -1.0]) / np.sqrt(2)
+    reference = (OPTIMAL_TIME * 1.1, np.stack([START, ENTRY]) + offset * normal)
+    result = evaluation.evaluate(_policy_heading(1), CFG, reference=reference)
+    assert float(result.mean_distance) == pytest.approx(offset, rel=1e-4)
+    assert float(result.max_distance) == pytest.approx(offset, rel=1e-4)
+    assert float(result.relative_time_gap) == pytest.approx(1 / 1.1 - 1, rel=1e-4)
+
+
+def test_batches_of_parameters_and_paths_that_miss():
+    # Heading 5 (225 deg) runs into the lower-left wall: no arrival, infinite gap.
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), _policy_heading(1), _policy_heading(5))
+    result = evaluation.evaluate(stacked, CFG, reference=(OPTIMAL_TIME, np.stack([START, ENTRY])))
+    np.testing.assert_array_equal(result.reached, [True, False])
+    np.testing.assert_array_equal(result.left_domain, [False, True])
+    assert np.isinf(result.arrival_time[1]) and np.isinf(result.relative_time_gap[1])
+    assert result.path.shape == (2, SMALL.max_steps + 1, 2)
+    no_reference = evaluation.evaluate(stacked, CFG)
+    assert np.all(np.isnan(no_reference.mean_distance))
+
+
+def test_evaluating_a_training_result_repeats_its_greedy_paths():
+    result = training.train(CFG, seeds=2, progress=False)
+    again = evaluation.evaluate(result)
+    np.testing.assert_array_equal(again.path, result.greedy.positions)
+    np.testing.assert_array_equal(again.arrival_time, result.arrival_time)
+    np.testing.assert_array_equal(again.steps, result.greedy.length)
+    assert networks.table(result.params).shape[0] == 2
+
+
+def test_bare_parameters_need_a_config():
+    with pytest.raises(ValueError, match="config="):
+        evaluation.evaluate(_policy_heading(1))
+
+
+def test_summarize_finds_the_first_point_that_meets_the_goal():
+    inf = np.inf
+    times = np.array([[inf, 5.2, 5.0], [inf, 5.1, 5.02], [inf, inf, 5.05], [5.3, 5.05, inf]])
+    per_seed = np.ones((4, 1))
+    curves = training.Curves(
+        update=per_seed * [10, 20, 30], episodes=per_seed * [50, 90, 130],
+        agent_steps=per_seed * [100, 200, 300], mean_return=per_seed * 0,
+        mean_length=per_seed * 0, success_rate=per_seed * 0, live_fraction=per_seed * 0,
+        greedy_reached=np.isfinite(times), greedy_time=times,
+    )
+    state = training.RunnerState(None, None, None, None, None, None,
+                                 agent_steps=np.full(4, 300), simulated_steps=np.full(4, 400))
+    result = training.TrainResult(None, state, curves, None, np.array([5.0, 6.0, 7.0]))
+    # With 3/4 of the seeds and a 2% tolerance around 4.94 (5.0388): point 1 has the seeds but
+    # a median of 5.15; point 2 has a median of 5.035.
+    summary = evaluation.summarize(result, reference_time=4.94, fraction=0.75, tolerance=0.02)
+    assert (summary.goal_update, summary.goal_episodes, summary.goal_seconds) == (30, 130, 7.0)
+    assert summary.reached == 3 and summary.median_time == pytest.approx(5.035)
+    assert summary.median_gap == pytest.approx(5.035 / 4.94 - 1)
+    assert summary.steps_per_second == pytest.approx(4 * 200 / 2.0)
+    assert summary.live_fraction == pytest.approx(0.75)
+    strict = evaluation.summarize(result, reference_time=4.94, fraction=1.0)
+    assert strict.goal_update is None
+    text = evaluation.format_summary(summary)
+    assert "3/4" in text and "gap +1.92%" in text and "update 30" in text

@@ -1,0 +1,461 @@
+import dataclasses
+import importlib
+
+import jax
+import jax.monitoring
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apnjax import config, env, fields, preset
+from apnjax.agents import networks
+from apnjax.env import EnvParams
+
+# The package exports functions named like these modules: import the modules by name.
+training = importlib.import_module("apnjax.train")
+
+# No flow, 13 x 13 cells of 0.1, eight headings: the fastest path is the diagonal heading
+# (action 1, 45 deg) from (0.45, 0.45) into the ball of radius 0.15 around (0.85, 0.85),
+# 5 steps, arriving at exactly 0.4 sqrt(2) - 0.15.
+SMALL = EnvParams(field=fields.linear(0.0), domain=(0.0, 1.3, 0.0, 1.3), start=(0.45, 0.45),
+                  target=(0.85, 0.85), target_radius=0.15, dt=0.1, resolution=(13, 13),
+                  n_headings=8, max_steps=30, charge_partial_step=True)
+OPTIMAL_TIME = 0.4 * np.sqrt(2) - 0.15
+TINY = dict(actor_hidden=(16, 8), critic_hidden=16, row_chunk=16)
+
+
+def _fast(**changes):
+    return config.fast(SMALL, **{**TINY, "n_envs": 16, "n_steps": 8, "n_updates": 4,
+                                 "curve_every": 2, **changes})
+
+
+def _paper(**changes):
+    return config.paper(SMALL, **{**TINY, "n_updates": 4, "curve_every": 2,
+                                  "episodes_per_update": 4, "paper_slots": 2, **changes})
+
+
+def _is_key(x):
+    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _host(tree):
+    return jax.tree.map(lambda x: np.asarray(jax.random.key_data(x) if _is_key(x) else x), tree)
+
+
+def _leaves_equal(a, b):
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(leaves_a) == len(leaves_b)
+    for x, y in zip(leaves_a, leaves_b, strict=True):
+        if _is_key(x):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def _leaves_close(a, b, rtol=1e-5, atol=1e-6):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        if _is_key(x):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
+
+
+# ----------------------------------------------------------------------------- targets
+
+
+def test_discounted_returns_by_hand_and_dead_steps_are_zero():
+    rewards = jnp.array([[-1.0, -1.0, 10.0, 123.0], [-2.0, 55.0, 66.0, 77.0]])
+    live = jnp.arange(4) < jnp.array([3, 1])[:, None]
+    returns = training.discounted_returns(rewards, live, 0.5)
+    np.testing.assert_allclose(returns, [[1.0, 4.0, 10.0, 0.0], [-2.0, 0.0, 0.0, 0.0]])
+
+
+def test_gae_matches_a_python_loop():
+    rng = np.random.default_rng(0)
+    steps, envs, gamma, lam = 7, 3, 0.9, 0.8
+    rewards, values, next_values = (rng.normal(size=(steps, envs)) for _ in range(3))
+    dones = rng.random((steps, envs)) < 0.3
+    advantages, targets = training.gae(jnp.asarray(rewards), jnp.asarray(values),
+                                       jnp.asarray(next_values), jnp.asarray(dones), gamma, lam)
+    expected = np.zeros((steps, envs))
+    following = np.zeros(envs)
+    for t in reversed(range(steps)):
+        keep = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_values[t] * keep - values[t]
+        following = delta + gamma * lam * keep * following
+        expected[t] = following
+    np.testing.assert_allclose(advantages, expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(targets, expected + values, rtol=1e-5, atol=1e-6)
+
+
+def _random_variables(module, key):
+    variables = module.init(key, jnp.int32(0))
+    leaves, tree = jax.tree.flatten(variables)
+    keys = jax.random.split(jax.random.fold_in(key, 1), len(leaves))
+    return jax.tree.unflatten(tree, [x + 0.2 * jax.random.normal(k, x.shape)
+                                     for k, x in zip(keys, leaves, strict=True)])
+
+
+def _nets_and_params(cfg, seed=0):
+    nets = training._networks(cfg)
+    keys = jax.random.split(jax.random.key(seed), 2)
+    return nets, _random_variables(nets.actor, keys[0]), _random_variables(nets.critic, keys[1])
+
+
+def test_paper_loss_by_hand_ignores_steps_after_the_end():
+    cfg = _paper(discount=0.5, entropy_coef=0.0)
+    nets, actor_params, critic_params = _nets_and_params(cfg)
+
+    def episodes(garbage):
+        # Episode 0: cells 5, 6, 7, length 3; episode 1: cell 5, length 1; the rest is junk.
+        return training.Episodes(
+            cells=jnp.array([[5, 6, 7, garbage], [5, garbage, 9, 10]]),
+            actions=jnp.array([[1, 2, 1, 3], [1, garbage % 8, 0, 4]]),
+            rewards=jnp.array([[-1.0, -1.0, 10.0, 1e3 + garbage], [-2.0, 5.0, -9.0, 7.0]]),
+            lengths=jnp.array([3, 1]), arrived=jnp.array([True, False]), iterations=jnp.int32(3),
+        )
+
+    def reference_loss(actor_vars, critic_vars):
+        # Q by hand with discount 0.5: episode 0 (1, 4, 10), episode 1 (-2).
+        cells = jnp.array([5, 6, 7, 5])
+        actions = jnp.array([1, 2, 1, 1])
+        q = jnp.array([1.0, 4.0, 10.0, -2.0])
+        log_pi = jax.nn.log_softmax(nets.actor.apply(actor_vars, cells))[jnp.arange(4), actions]
+        values = nets.critic.apply(critic_vars, cells)
+        advantage = jax.lax.stop_gradient(q - values)
+        policy = -(1 / 2) * jnp.sum(log_pi * advantage)
+        critic = (1 / 2) * (jnp.sum((values[:3] - q[:3]) ** 2) / 3 + (values[3] - q[3]) ** 2)
+        return policy + critic
+
+    expected = jax.grad(reference_loss, argnums=(0, 1))(actor_params, critic_params)
+
+    @jax.jit
+    def gradients(episodes):
+        batch = training.paper_batch(episodes, nets.critic, critic_params, cfg)
+        return training.cell_gradients(nets, actor_params, critic_params, batch, cfg)
+
+    for garbage in (8, 150):
+        grads = gradients(episodes(garbage))
+        _leaves_close(grads, expected, rtol=1e-4, atol=1e-6)
+    untouched = np.setdiff1d(np.arange(SMALL.n_cells), [5, 6, 7])
+    assert not np.any(networks.table(grads[0])[untouched])
+    assert not np.any(networks.table(grads[1])[untouched])
+
+
+def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
+    cfg = _fast(entropy_coef=0.05, clip_eps=0.1)
+    nets, actor_params, critic_params = _nets_and_params(cfg)
+    _, old_actor, _ = _nets_and_params(cfg, seed=1)  # the rollout policy differs: ratio != 1
+    steps, envs = 6, 5
+    keys = jax.random.split(jax.random.key(2), 4)
+    obs = jax.random.randint(keys[0], (steps, envs), 20, 26)  # few cells: many repeats
+    last_obs = jax.random.randint(keys[1], (envs,), 20, 26)
+    actions = jax.random.randint(keys[2], (steps, envs), 0, 3)
+    dones = jax.random.bernoulli(keys[3], 0.25, (steps, envs))
+    rewards = jnp.where(dones, 5.0, -0.1)
+    old_log_probs = jax.nn.log_softmax(nets.actor.apply(old_actor, obs))
+    old_log_prob = jnp.take_along_axis(old_log_probs, actions[..., None], -1)[..., 0]
+    zeros = jnp.zeros((steps, envs))
+    trans = training.Transitions(obs, actions, old_log_prob, rewards, dones, zeros, zeros, dones)
+
+    def reference_loss(actor_vars, critic_vars):
+        values_all = nets.critic.apply(critic_vars, jnp.concatenate([obs, last_obs[None]]))
+        fixed = jax.lax.stop_gradient(values_all)
+        advantage, target = training.gae(rewards, fixed[:-1], fixed[1:], dones, cfg.discount,
+                                         cfg.gae_lambda)
+        advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+        log_probs = jax.nn.log_softmax(nets.actor.apply(actor_vars, obs))
+        log_pi = jnp.take_along_axis(log_probs, actions[..., None], -1)[..., 0]
+        ratio = jnp.exp(log_pi - old_log_prob)
+        clipped = jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps)
+        surrogate = jnp.minimum(ratio * advantage, clipped * advantage)
+        entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
+        value_loss = jnp.mean((values_all[:-1] - target) ** 2)
+        return -jnp.mean(surrogate) - cfg.entropy_coef * jnp.mean(entropy) + value_loss
+
+    expected = jax.grad(reference_loss, argnums=(0, 1))(actor_params, critic_params)
+
+    @jax.jit
+    def gradients(trans, last_obs):
+        batch = training.fast_batch(trans, last_obs, nets.critic, critic_params, cfg)
+        return training.cell_gradients(nets, actor_params, critic_params, batch, cfg)
+
+    _leaves_close(gradients(trans, last_obs), expected, rtol=1e-4, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- rollout
+
+
+def test_paper_rollout_records_complete_episodes_in_a_slot_pool():
+    cfg = _paper(episodes_per_update=5, paper_slots=2)
+    nets, actor_params, _ = _nets_and_params(cfg)
+    episodes = jax.jit(lambda k: training.paper_rollout(k, nets.actor, actor_params, cfg))(
+        jax.random.key(3))
+    lengths = np.asarray(episodes.lengths)
+    assert np.all(lengths >= 1) and np.all(lengths <= SMALL.max_steps)
+    # Two slots share five episodes: at least sum / 2 and at most sum loop iterations.
+    assert lengths.sum() / 2 <= int(episodes.iterations) <= lengths.sum()
+    step = jax.jit(env.step)
+    for i, length in enumerate(lengths):
+        recorded = np.asarray(episodes.actions[i])
+        obs, state = env.reset(jax.random.key(0), SMALL)
+        for t in range(length):
+            assert int(episodes.cells[i, t]) == int(obs)
+            obs, state, reward, terminated, truncated, info = step(
+                jax.random.key(0), state, jnp.int32(recorded[t]), SMALL)
+            assert float(episodes.rewards[i, t]) == pytest.approx(float(reward), abs=1e-6)
+        assert bool(terminated | truncated)
+        assert bool(episodes.arrived[i]) == bool(info["arrived"])
+        assert not np.any(np.asarray(episodes.rewards[i, length:]))
+
+
+
+# ----------------------------------------------------------------------------- optimiser
+
+
+def _one_step(cfg, batch, states=None):
+    nets, actor_params, critic_params = _nets_and_params(cfg)
+    if states is None:
+        states = []
+        for module, params in ((nets.actor, actor_params), (nets.critic, critic_params)):
+            fresh = training._init_network(module, jax.random.key(0), cfg)
+            states.append(fresh._replace(params=params))
+    return jax.jit(lambda a, c: training._optimise(nets, a, c, batch, cfg, None))(*states)
+
+
+def _batch_over(cells, cfg, seed):
+    """A paper batch whose single long episode visits ``cells``."""
+    nets, _, critic_params = _nets_and_params(cfg)
+    n = len(cells)
+    rewards = jax.random.normal(jax.random.key(seed), (1, n))
+    actions = jax.random.randint(jax.random.key(seed + 1), (1, n), 0, 8)
+    episodes = training.Episodes(jnp.asarray(cells)[None], actions, rewards, jnp.array([n]),
+                                 jnp.array([False]), jnp.int32(n))
+    return training.paper_batch(episodes, nets.critic, critic_params, cfg)
+
+
+@pytest.mark.parametrize("clip", [None, 0.05])
+def test_lazy_rows_equal_dense_adam_when_every_row_is_visited(clip):
+    env_params = dataclasses.replace(SMALL, resolution=(3, 3), max_steps=12)
+    dense = config.paper(env_params, **{**TINY, "row_chunk": 4}, row_updates="dense",
+                         max_grad_norm=clip, actor_lr=1e-2, critic_lr=1e-2)
+    batches = [_batch_over([0, 1, 2, 3, 4, 5, 6, 7, 8, 4, 2, 0], dense, seed=5),
+               _batch_over([8, 7, 6, 5, 4, 3, 2, 1, 0, 1, 1, 1], dense, seed=9)]
+
+    def two_steps(cfg):
+        states = None
+        for batch in batches:
+            states = _one_step(cfg, batch, states)
+        return states
+
+    dense_states = two_steps(dense)
+    lazy_states = two_steps(dataclasses.replace(dense, row_updates="lazy"))
+    for d, z in zip(dense_states, lazy_states, strict=True):
+        _leaves_close(d.params, z.params, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(z.table_moments[1], networks.table(d.adam.nu), rtol=1e-6)
+    if clip is not None:  # the clip acted (Adam's second step sees the gradients' ratio)
+        unclipped = two_steps(dataclasses.replace(dense, max_grad_norm=None))
+        assert not np.allclose(networks.table(unclipped[0].params),
+                               networks.table(dense_states[0].params))
+
+
+def test_lazy_rows_leave_unvisited_rows_alone_unlike_dense_momentum():
+    env_params = dataclasses.replace(SMALL, resolution=(3, 3), max_steps=12)
+    dense = config.paper(env_params, **{**TINY, "row_chunk": 4}, row_updates="dense",
+                         actor_lr=1e-2, critic_lr=1e-2)
+    lazy = dataclasses.replace(dense, row_updates="lazy")
+    first = _batch_over([0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], dense, seed=6)
+    second = _batch_over([0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1], dense, seed=7)
+    for cfg, moves in ((lazy, False), (dense, True)):
+        after_first = _one_step(cfg, first)
+        after_second = _one_step(cfg, second, after_first)
+        for one, two in zip(after_first, after_second, strict=True):
+            rows_one, rows_two = networks.table(one.params), networks.table(two.params)
+            assert not np.allclose(rows_one[:2], rows_two[:2])  # visited rows move
+            assert np.allclose(rows_one[2:], rows_two[2:]) != moves
+
+
+# ----------------------------------------------------------------------------- training
+
+
+@pytest.mark.parametrize("mode", ["fast", pytest.param("paper", marks=pytest.mark.slow)])
+def test_small_flowless_box_learns_the_straight_path(mode):
+    if mode == "fast":
+        cfg = _fast(n_envs=32, n_updates=160, curve_every=40)
+    else:
+        cfg = _paper(n_updates=600, curve_every=200, episodes_per_update=10, paper_slots=5,
+                     actor_lr=3e-3, critic_lr=3e-3, row_updates="lazy")
+    result = training.train(cfg, seeds=4, progress=False)
+    times = np.asarray(result.arrival_time)
+    steps = np.asarray(result.greedy.length)
+    # Every greedy path arrives, no faster than physics allows, and at most one step slower
+    # than the straight 5-step path; most seeds find the straight path itself.
+    assert np.all(np.isfinite(times)) and np.all(times >= OPTIMAL_TIME - 1e-4)
+    assert np.all(steps <= 6) and np.sum(steps == 5) >= 2, steps
+    assert np.min(times) == pytest.approx(OPTIMAL_TIME, abs=1e-4)
+    curves = result.curves
+    assert curves.update.shape == (4, cfg.n_updates // cfg.curve_every)
+    np.testing.assert_array_equal(curves.update[0], np.arange(1, curves.update.shape[1] + 1)
+                                  * cfg.curve_every)
+    assert np.all(np.diff(np.asarray(curves.episodes), axis=1) > 0)
+    live = np.asarray(curves.live_fraction)
+    assert np.all((live > 0) & (live <= 1))
+
+
+# The tests below share one fast and one paper configuration and two seeds, so that most
+# of them reuse the same compiled programs.
+
+
+def test_same_key_same_result_bit_for_bit_and_other_keys_differ():
+    cfg = _paper()
+    first = training.train(cfg, seeds=2, key=7, progress=False)
+    again = training.train(cfg, seeds=2, key=7, progress=False)
+    _leaves_equal((first.state, first.curves, first.greedy), (again.state, again.curves,
+                                                               again.greedy))
+    other = training.train(cfg, seeds=2, key=8, progress=False)
+    assert not np.array_equal(networks.table(first.params), networks.table(other.params))
+
+
+@pytest.mark.parametrize("mode", ["fast", "paper"])
+def test_vmap_over_seeds_equals_a_loop_over_seeds(mode):
+    cfg = _fast() if mode == "fast" else _paper()
+    together = training.train(cfg, seeds=2, key=1, progress=False)
+    keys = jax.random.split(jax.random.key(1), 2)
+    one_seed = jax.jit(training.make_train(cfg))
+    for i in range(2):
+        state, curves, greedy = one_seed(keys[i])
+        alone = jax.tree.map(lambda x, i=i: x[i], (together.state, together.curves,
+                                                   together.greedy))
+        # Only the count of simulated steps may differ: vmapped, every seed's episode loop
+        # runs as long as the slowest seed's.
+        alone_state, alone_curves, alone_greedy = alone
+        _leaves_close((state._replace(simulated_steps=0), curves._replace(live_fraction=0),
+                       greedy), (alone_state._replace(simulated_steps=0),
+                                 alone_curves._replace(live_fraction=0), alone_greedy))
+        assert int(alone_state.simulated_steps) >= int(state.simulated_steps)
+
+
+def test_a_second_call_does_not_compile_again():
+    cfg = _fast()
+    compiles = []
+
+    def listener(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(event)
+
+    training.train(cfg, seeds=2, progress=False)
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        training.train(cfg, seeds=2, key=3, progress=False)
+        training.train(dataclasses.replace(cfg, actor_lr=1e-3), seeds=2, progress=False)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert compiles == []
+
+
+def test_sweep_equals_separate_train_calls_in_one_compilation():
+    cfg = _fast()
+    compiles = []
+
+    def listener(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        swept = training.sweep(cfg, seeds=2, key=4, progress=False, k=[0.0, 0.3, -0.2],
+                               actor_lr=[3e-3, 1e-3, 2e-3])
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    sweep_compiles = len(compiles)
+    assert [r.config.env.field.k for r in swept] == [0.0, 0.3, -0.2]
+    for result in swept:
+        alone = training.train(result.config, seeds=2, key=4, progress=False)
+        _leaves_close((result.state, result.curves, result.greedy),
+                      (alone.state, alone.curves, alone.greedy))
+    # The sweep's chunk program compiled once, whatever the number of values.
+    compiles.clear()
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        training.sweep(cfg, seeds=2, key=4, progress=False, k=[0.1, 0.2, 0.4],
+                       actor_lr=[1e-3, 1e-3, 1e-3])
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert compiles == [] and sweep_compiles >= 1
+
+
+def test_stop_after_then_resume_equals_an_uninterrupted_run():
+    cfg = _fast()
+    whole = training.train(cfg, seeds=2, progress=False)
+    part = training.train(cfg, seeds=2, progress=False, stop_after=2)
+    assert int(part.state.update[0]) == 2 and part.curves.update.shape == (2, 1)
+    kept = _host(part.state)
+    finished = training.resume(part, progress=False)
+    _leaves_equal((finished.state, finished.curves, finished.greedy),
+                  (whole.state, whole.curves, whole.greedy))
+    _leaves_equal(_host(part.state), kept)  # resume leaves its input intact
+
+
+def test_progress_bar_runs(capsys):
+    training.train(_paper(), seeds=2, progress=True)
+    assert "update" in capsys.readouterr().err
+
+
+def test_preset_modes_give_the_paper_and_fast_configs():
+    paper_cfg = config.as_config(preset("linear-I"))
+    assert paper_cfg.mode == "paper" and paper_cfg.n_updates == 26_000
+    assert (paper_cfg.actor_lr, paper_cfg.critic_lr) == (1e-4, 2e-4)
+    assert paper_cfg.critic_width == 53 * 53 and paper_cfg.actor_hidden == (250, 50)
+    assert paper_cfg.n_updates % paper_cfg.curve_every == 0
+    fast_cfg = config.as_config(preset("linear-I", mode="fast"))
+    assert fast_cfg.mode == "fast" and fast_cfg.row_updates == "lazy"
+    with pytest.raises(ValueError, match="mode must be one of"):
+        preset("linear-I", mode="slow")
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"n_updates": 10, "curve_every": 3}, "curve_every"),
+        ({"paper_slots": 20}, "paper_slots"),
+        ({"discount": 1.5}, "discount"),
+        ({"actor_lr": -1.0}, "actor_lr"),
+        ({"mode": "slow"}, "mode"),
+        ({"row_updates": "sparse"}, "row_updates"),
+        ({"critic_hidden": 0}, "critic_hidden"),
+    ],
+)
+def test_config_rejects_bad_values(changes, message):
+    with pytest.raises(ValueError, match=message):
+        config.paper(SMALL, **changes)
+
+
+def test_train_and_sweep_reject_bad_arguments():
+    cfg = _paper()
+    with pytest.raises(ValueError, match="seeds"):
+        training.train(cfg, seeds=0, progress=False)
+    with pytest.raises(ValueError, match="stop_after"):
+        training.train(cfg, seeds=1, stop_after=3, progress=False)
+    with pytest.raises(ValueError, match="cannot sweep"):
+        training.sweep(cfg, seeds=1, n_envs=[1, 2])
+    with pytest.raises(ValueError, match="equally long"):
+        training.sweep(cfg, seeds=1, k=[0.1, 0.2], discount=[0.9])
+    with pytest.raises(TypeError, match="TrainConfig"):
+        training.train(SMALL, seeds=1)
+
+
+def test_the_command_line_demo_still_works(capsys):
+    from apnjax.cli import main
+
+    assert main(["demo"]) == 0
+    assert "constant heading" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_the_default_command_trains_and_prints_the_headline_figures(capsys, tmp_path):
+    from apnjax.cli import main
+
+    saved = tmp_path / "run.apnjax"
+    assert main(["train", "--seeds", "2", "--updates", "40", "--quiet", "--save",
+                 str(saved)]) == 0
+    out = capsys.readouterr().out
+    assert "greedy paths reaching the target:" in out and "optimum 4.9405" in out
+    assert "live agent-steps/s" in out and saved.exists()
