@@ -32,10 +32,12 @@ class _KeyData(NamedTuple):
     impl: str
 
 
-class _DeviceArray(NamedTuple):
-    """A JAX array, stored as NumPy (NumPy arrays of the result stay NumPy)."""
+class _DeviceArray(np.ndarray):
+    """A JAX array, stored as NumPy (NumPy arrays of the result stay NumPy).
 
-    data: np.ndarray
+    A view rather than a wrapper: rebuilding the result's dataclasses with these leaves runs
+    their input checks, which need array leaves (a GridField checks its values' shape).
+    """
 
 
 def _is_key(x) -> bool:
@@ -45,13 +47,13 @@ def _is_key(x) -> bool:
 def _to_host(x):
     if _is_key(x):
         return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
-    return _DeviceArray(np.asarray(x)) if isinstance(x, jax.Array) else x
+    return np.asarray(x).view(_DeviceArray) if isinstance(x, jax.Array) else x
 
 
 def _to_device(x):
     if isinstance(x, _KeyData):
         return jax.random.wrap_key_data(x.data, impl=x.impl)
-    return jax.numpy.asarray(x.data) if isinstance(x, _DeviceArray) else x
+    return jax.numpy.asarray(x.view(np.ndarray)) if isinstance(x, _DeviceArray) else x
 
 
 def save(result, path) -> None:
@@ -78,6 +80,10 @@ def save(result, path) -> None:
             pickle.dump(payload, file, protocol=pickle.HIGHEST_PROTOCOL)
             file.flush()
             os.fsync(file.fileno())
+        # mkstemp makes the file private; give it the permissions of an ordinary new file.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)
         os.replace(temporary, path)
     except BaseException:
         os.unlink(temporary)

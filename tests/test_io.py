@@ -67,3 +67,21 @@ def test_load_and_save_reject_what_they_do_not_know(result, tmp_path):
         io.load(other)
     with pytest.raises(TypeError, match="TrainResult"):
         io.save({"params": np.zeros(3)}, tmp_path / "x")
+
+
+def test_a_result_with_a_gridded_field_round_trips(tmp_path):
+    base = _fast()
+    x_min, x_max, y_min, y_max = base.env.domain
+    x, y = np.linspace(x_min, x_max, 7), np.linspace(y_min, y_max, 5)
+    field = fields.from_grid(0.1 * np.ones((7, 5)), np.zeros((7, 5)), x, y)
+    cfg = dataclasses.replace(base, env=dataclasses.replace(base.env, field=field))
+    result = training.train(cfg, seeds=1, progress=False)
+    path = tmp_path / "grid.apnjax"
+    io.save(result, path)
+    loaded = io.load(path)
+    assert isinstance(loaded.config.env.field, fields.GridField)
+    np.testing.assert_array_equal(loaded.config.env.field.values, field.values)
+    _leaves_equal(_host(result.state), _host(loaded.state))
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask

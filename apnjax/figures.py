@@ -1,0 +1,542 @@
+"""The paper's figures, made from saved training results and optimal references.
+
+A *runs directory* holds one sub-directory per preset, named as the preset, with the file
+``result.pkl`` that ``apnjax.io.save`` wrote (``save_result`` writes it, ``load_result``
+reads it). Every figure function takes that directory, draws from the results in it, computes
+the optimal references it needs on the fly (``optimal_reference``) unless they are handed in,
+and returns the matplotlib Figure:
+
+* ``fig3a`` ... ``fig3d``: linear-I, linear-II, shear-I, shear-II: the greedy heading map of
+  the best seed (background), its greedy path and the exact optimum (dashed);
+* ``fig3e`` (grf2-I, grf2-II), ``fig3f`` (grf4-I, grf4-II): the best seed's path over the
+  potential U, with the Hamilton-Jacobi optimum (dashed);
+* ``figD1``: Dijkstra and A* on linear flows with k = 0.35 and 0.5 against the exact optimum,
+  and the greedy paths of tabular Q-learning seeds in the SI's shear flow k = -0.8;
+* ``figE1``: degenerate trajectories of linear-II and shear-II: every reaching seed's greedy
+  path, their average, two paths of identical step count, the critic's value map.
+
+The *best seed* is the one whose greedy path arrives first (if none arrives, the one that
+ends nearest the target).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from apnjax import env as environment
+from apnjax import fields, io, plot
+from apnjax.agents import networks
+from apnjax.baselines import planners, qlearning
+from apnjax.env import EnvParams
+from apnjax.optimal import exact, hj
+from apnjax.presets import PRESETS, preset
+
+RESULT_FILE = "result.pkl"
+# hj_reachability's first-order scheme on gridded (GRF) fields: WENO5 creates spurious
+# reachable islands on fields that are rough at the node scale (see apnjax.optimal.hj).
+ROUGH_FIELD_ACCURACY = "low"
+SMOOTH_FIELD_ACCURACY = "very_high"
+DEFAULT_HJ_GRIDS = (201,)
+# SI Fig. D.1: the planners' linear flows, and the Q-learning shear flow.
+PLANNER_STRENGTHS = (0.35, 0.5)
+QLEARNING_STRENGTH = -0.8
+
+_OPTIMAL_STYLE = dict(linestyle="--", color="black", linewidth=1.4)
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def result_path(runs_dir, name: str) -> Path:
+    """Where the training result of preset ``name`` lives in a runs directory.
+
+    Raises:
+        ValueError: ``name`` is not a preset.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return Path(runs_dir) / name / RESULT_FILE
+
+
+def save_result(result, runs_dir, name: str) -> Path:
+    """Saves a ``TrainResult`` as preset ``name``'s result in ``runs_dir`` (atomically).
+
+    Returns:
+        The path of the written file.
+
+    Raises:
+        ValueError: unknown preset, or a directory that cannot be created or written.
+    """
+    path = result_path(runs_dir, name)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        io.save(result, path)
+    except OSError as error:
+        raise ValueError(f"cannot write the result {path}: {error}") from error
+    return path
+
+
+def load_result(runs_dir, name: str):
+    """Reads preset ``name``'s ``TrainResult`` from a runs directory.
+
+    Raises:
+        ValueError: unknown preset, no result file, or a file that is not a readable apnjax
+            training result (the message names the path).
+    """
+    path = result_path(runs_dir, name)
+    if not path.is_file():
+        raise ValueError(
+            f"no training result for {name} at {path}: train it first "
+            f"(apnjax train {name} --out {runs_dir})"
+        )
+    try:
+        result = io.load(path)
+    # Unpickling a damaged file can fail in many ways (EOFError, UnpicklingError, ...):
+    # whatever it is, the message names the file.
+    except Exception as error:
+        raise ValueError(f"{path} is not a readable apnjax training result: {error}") from error
+    if not hasattr(result, "greedy") or not hasattr(result, "config"):
+        raise ValueError(f"{path} is not a readable apnjax training result")
+    return result
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path, write: Callable[[str], None]) -> Path:
+    """Calls ``write(temporary_name)`` and moves the file into place with ``os.replace``.
+
+    Raises:
+        ValueError: the file cannot be written (the message names ``path``).
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp",
+                                             dir=path.parent)
+        os.close(handle)
+    except OSError as error:
+        raise ValueError(f"cannot write {path}: {error}") from error
+    try:
+        write(temporary)
+        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes it private (0600)
+        os.replace(temporary, path)
+    except BaseException:
+        os.unlink(temporary)
+        raise
+    return path
+
+
+def write_figure(figure: Figure, stem, formats: Sequence[str] = ("png", "pdf"),
+                 dpi: int = 150) -> list[Path]:
+    """Writes ``figure`` as ``stem.png``, ``stem.pdf`` (atomically) and returns the paths."""
+    stem = Path(stem)
+    return [
+        atomic_write(stem.with_suffix(f".{extension}"),
+                     lambda name, extension=extension: figure.savefig(name, format=extension,
+                                                                      dpi=dpi))
+        for extension in formats
+    ]
+
+
+# ----------------------------------------------------------------------------- optima
+
+
+class Reference(NamedTuple):
+    """The optimum a learned path is judged against.
+
+    Attributes:
+        method: ``"exact"`` (Zermelo, linear and shear flows) or ``"hj"``.
+        time: the reference time T*: exact; for HJ the grid time at the finest grid, or the
+            certificate's flown time where that is shorter (a flown path is a real one).
+        path: (n, 2) the optimal path (HJ: the flown certificate path; may stop short).
+        certified: exact, or the HJ certificate path reached the target ball.
+        flown_time: HJ: the certificate's time at the finest grid (inf: it missed); exact: nan.
+        grids: HJ: ((grid, T_grid, flown), ...) per grid, coarsest first; exact: ().
+        note: how the reference was obtained and how far to trust it.
+    """
+
+    method: str
+    time: float
+    path: np.ndarray
+    certified: bool
+    flown_time: float
+    grids: tuple
+    note: str
+
+
+def _has_closed_form(field) -> bool:
+    return isinstance(field, (fields.LinearFlow, fields.ShearFlow)) and np.ndim(field.k) == 0
+
+
+def _hj_reference(env: EnvParams, grids: Sequence[int], prefix: str = "") -> Reference:
+    accuracy = (ROUGH_FIELD_ACCURACY if isinstance(env.field, fields.GridField)
+                else SMOOTH_FIELD_ACCURACY)
+    solutions = [
+        (grid, hj(env.field, env.domain, env.start, env.target, radius=float(env.target_radius),
+                  grid=grid, v0=float(env.v0), accuracy=accuracy))
+        for grid in grids
+    ]
+    finest = solutions[-1][1]
+    table = tuple((g, s.time, s.flown_time) for g, s in solutions)
+    times = ", ".join(f"{t:.4f} ({g}^2)" for g, t, _ in table)
+    note = f"{prefix}HJ ({accuracy} scheme): T = {times}"
+    if len(table) > 1 and math.isfinite(table[-2][1]) and math.isfinite(finest.time):
+        note += f"; last refinement changed T by {100 * (finest.time / table[-2][1] - 1):+.1f}%"
+    certified = math.isfinite(finest.flown_time)
+    if certified:
+        note += f"; certificate: the flown path arrives in {finest.flown_time:.4f}"
+        time = min(finest.time, finest.flown_time)
+    elif finest.reachable:
+        note += ("; certificate FAILED: the flown feedback path misses the target ball, so T "
+                 "is not certified")
+        time = finest.time
+    else:
+        note += "; the front never reached the start"
+        time = math.inf
+    return Reference("hj", time, finest.path, certified, finest.flown_time, table, note)
+
+
+def optimal_reference(env: EnvParams, *, hj_grids: Sequence[int] = DEFAULT_HJ_GRIDS) -> Reference:
+    """The optimum for an environment's start and target ball.
+
+    Linear and shear flows use ``apnjax.optimal.exact``; other fields (and a shear case where
+    ``exact`` reports that its scan missed every extremal) use ``apnjax.optimal.hj`` on each
+    grid of ``hj_grids``, the finest last, with its flown certificate.
+
+    Args:
+        env: the environment (its field, domain, start, target, target radius and v0).
+        hj_grids: HJ nodes per side, coarsest first; two or more give a convergence note.
+
+    Returns:
+        A ``Reference``.
+
+    Raises:
+        ValueError: empty ``hj_grids``.
+    """
+    if len(hj_grids) == 0:
+        raise ValueError("hj_grids must name at least one grid")
+    if _has_closed_form(env.field):
+        try:
+            solution = exact(env.field, env.start, env.target, v0=float(env.v0),
+                             radius=float(env.target_radius))
+        except RuntimeError as error:
+            return _hj_reference(env, hj_grids, prefix=f"exact failed ({error}); ")
+        return Reference("exact", solution.time, solution.path, solution.reachable, math.nan,
+                         (), "exact (Zermelo extremals)")
+    return _hj_reference(env, hj_grids)
+
+
+# ----------------------------------------------------------------------------- results
+
+
+def greedy_paths(result) -> list[np.ndarray]:
+    """Each seed's final greedy path, (n_i, 2) arrays (start to where the episode ended)."""
+    positions = np.asarray(result.greedy.positions)
+    lengths = np.asarray(result.greedy.length)
+    return [positions[i, : int(lengths[i]) + 1] for i in range(len(lengths))]
+
+
+def best_seed(result) -> int:
+    """The seed whose greedy path arrives first (none arrives: the one ending nearest)."""
+    times = np.asarray(result.arrival_time)
+    if np.isfinite(times).any():
+        return int(np.argmin(times))
+    ends = np.array([path[-1] for path in greedy_paths(result)])
+    target = np.asarray(result.config.env.target, dtype=float)
+    return int(np.argmin(np.linalg.norm(ends - target, axis=-1)))
+
+
+def _seed_params(params, seed: int):
+    return jax.tree.map(lambda leaf: leaf[seed], params)
+
+
+def _cell_grid(values: jax.Array, env: EnvParams) -> np.ndarray:
+    return np.asarray(values).reshape(env.resolution)  # cell i_x * ny + i_y -> [i_x, i_y]
+
+
+def policy_headings(result, seed: int) -> np.ndarray:
+    """The greedy heading (radians) of every cell for one seed, shape (nx, ny)."""
+    cfg = result.config
+    actor, _ = networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width)
+    logits = actor.apply(_seed_params(result.state.actor.params, seed),
+                         jnp.arange(cfg.env.n_cells))
+    return _cell_grid(environment.heading_of(jnp.argmax(logits, axis=-1), cfg.env), cfg.env)
+
+
+def critic_values(result, seed: int) -> np.ndarray:
+    """The critic's value V of every cell for one seed, shape (nx, ny)."""
+    cfg = result.config
+    _, critic = networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width)
+    values = critic.apply(_seed_params(result.state.critic.params, seed),
+                          jnp.arange(cfg.env.n_cells))
+    return _cell_grid(values, cfg.env)
+
+
+def degenerate_pair(result) -> tuple[int, ...]:
+    """Two reaching seeds with the same step count whose paths differ most (SI Fig. E.1).
+
+    Returns:
+        (i, j) seed indices, or () when no two reaching seeds share a step count with
+        different paths.
+    """
+    reached = np.asarray(result.reached)
+    steps = np.asarray(result.greedy.length)
+    paths = [plot.resample_path(p) for p in greedy_paths(result)]
+    best, pair = 0.0, ()
+    for i in range(len(steps)):
+        for j in range(i + 1, len(steps)):
+            if reached[i] and reached[j] and steps[i] == steps[j]:
+                separation = float(np.max(np.linalg.norm(paths[i] - paths[j], axis=-1)))
+                if separation > best:
+                    best, pair = separation, (i, j)
+    return pair
+
+
+def _reference_for(name: str, env: EnvParams, references: Mapping | None) -> Reference:
+    if references is not None and name in references:
+        return references[name]
+    return optimal_reference(env)
+
+
+def _draw_optimal(ax, reference: Reference) -> None:
+    if len(reference.path) == 0:
+        return
+    label = f"optimal ({reference.method}), $T^*$ = {reference.time:.3f}"
+    if not reference.certified:
+        label = f"HJ (uncertified), T = {reference.time:.3f}"
+    ax.plot(reference.path[:, 0], reference.path[:, 1], label=label, **_OPTIMAL_STYLE)
+
+
+def _learned_label(result, seed: int) -> str:
+    time = float(np.asarray(result.arrival_time)[seed])
+    reached = int(np.sum(np.asarray(result.reached)))
+    count = len(np.asarray(result.reached))
+    shown = f"T = {time:.3f}" if math.isfinite(time) else "does not arrive"
+    return f"learned, best of {count} ({reached} reach): {shown}"
+
+
+def _field_label(field) -> str:
+    kind = type(field).__name__.removesuffix("Flow").lower()
+    return f"{kind} flow, k = {float(field.k):g}" if _has_closed_form(field) else kind
+
+
+def _panel_size(env: EnvParams, width: float = 4.6) -> tuple[float, float]:
+    x_min, x_max, y_min, y_max = (float(v) for v in env.domain)
+    aspect = (y_max - y_min) / (x_max - x_min)
+    return width, min(max(width * aspect * 0.85, 3.2), 7.5)
+
+
+# ----------------------------------------------------------------------------- Fig. 3
+
+
+def _policy_figure(runs_dir, name: str, references: Mapping | None) -> Figure:
+    result = load_result(runs_dir, name)
+    env = result.config.env
+    reference = _reference_for(name, env, references)
+    seed = best_seed(result)
+    figure, ax = plt.subplots(figsize=_panel_size(env), constrained_layout=True)
+    plot.cell_map(policy_headings(result, seed), env.domain, kind="heading", start=env.start,
+                  target=env.target, ax=ax)
+    path = greedy_paths(result)[seed]
+    ax.plot(path[:, 0], path[:, 1], color=plot.OKABE_ITO[0], linewidth=1.8,
+            label=_learned_label(result, seed))
+    _draw_optimal(ax, reference)
+    x_min, x_max, y_min, y_max = (float(v) for v in env.domain)
+    ax.set(xlim=(x_min, x_max), ylim=(y_min, y_max), title=f"{name}: {_field_label(env.field)}")
+    ax.legend(loc="best", fontsize=7, framealpha=0.8)
+    return figure
+
+
+def fig3a(runs_dir, *, references: Mapping | None = None) -> Figure:
+    """Fig. 3a: linear-I (k = 0.6): policy map, best learned path, exact optimum (dashed).
+
+    Args:
+        runs_dir: the runs directory (see the module docstring).
+        references: optional ``{preset: Reference}`` to use instead of computing them.
+
+    Returns:
+        The Figure.
+
+    Raises:
+        ValueError: the preset's result is missing or unreadable.
+    """
+    return _policy_figure(runs_dir, "linear-I", references)
+
+
+def fig3b(runs_dir, *, references: Mapping | None = None) -> Figure:
+    """Fig. 3b: linear-II (k = 1.0); arguments as ``fig3a``."""
+    return _policy_figure(runs_dir, "linear-II", references)
+
+
+def fig3c(runs_dir, *, references: Mapping | None = None) -> Figure:
+    """Fig. 3c: shear-I (k = -0.5); arguments as ``fig3a``."""
+    return _policy_figure(runs_dir, "shear-I", references)
+
+
+def fig3d(runs_dir, *, references: Mapping | None = None) -> Figure:
+    """Fig. 3d: shear-II (k = -0.8); arguments as ``fig3a``."""
+    return _policy_figure(runs_dir, "shear-II", references)
+
+
+def _potential_figure(runs_dir, names: Sequence[str], references: Mapping | None) -> Figure:
+    results = [load_result(runs_dir, name) for name in names]
+    figure, axes = plt.subplots(1, len(names), figsize=(4.8 * len(names), 4.2),
+                                constrained_layout=True, squeeze=False)
+    for ax, name, result in zip(axes[0], names, results, strict=True):
+        env = result.config.env
+        reference = _reference_for(name, env, references)
+        seed = best_seed(result)
+        plot.trajectories(env.field, env.domain, [greedy_paths(result)[seed]], env.start,
+                          env.target, target_radius=float(env.target_radius),
+                          labels=[_learned_label(result, seed)], background="potential",
+                          arrows=False, ax=ax)
+        _draw_optimal(ax, reference)
+        ax.set_title(name)
+        ax.legend(loc="best", fontsize=7, framealpha=0.8)
+    return figure
+
+
+def fig3e(runs_dir, *, references: Mapping | None = None) -> Figure:
+    """Fig. 3e: grf2-I and grf2-II over the potential U, with the HJ optimum (dashed).
+
+    Arguments as ``fig3a``; the HJ reference is computed on ``DEFAULT_HJ_GRIDS`` unless given.
+    """
+    return _potential_figure(runs_dir, ("grf2-I", "grf2-II"), references)
+
+
+def fig3f(runs_dir, *, references: Mapping | None = None) -> Figure:
+    """Fig. 3f: grf4-I and grf4-II over the potential U; arguments as ``fig3e``."""
+    return _potential_figure(runs_dir, ("grf4-I", "grf4-II"), references)
+
+
+# ----------------------------------------------------------------------------- SI figures
+
+
+def _plan_label(name: str, plan_result) -> str:
+    return (f"{name}: flown T = {plan_result.followed_time:.3f} "
+            f"(planned {plan_result.planned_time:.3f})")
+
+
+def figD1(runs_dir=None, *, qlearning_steps: int = 4_000_000, qlearning_seeds: int = 5,
+          key: int = 0) -> Figure:
+    """SI Fig. D.1: classical planners and tabular Q-learning against the exact optimum.
+
+    (a, b) Dijkstra and A* (8 neighbours, the SI's temporal cost) on linear-I's cells for
+    k = 0.35 and 0.5, their lattice paths and the exact optimum (dashed); the legend gives the
+    time each path takes when flown in the true field. (c) The greedy paths of
+    ``qlearning_seeds`` tabular Q-learning runs in the SI's shear flow k = -0.8
+    (``apnjax.baselines.qlearning.si_shear_env``), one colour per seed, and the exact optimum.
+
+    Args:
+        runs_dir: unused (no saved results are needed); accepted like the other figures'.
+        qlearning_steps: environment steps of Q-learning per seed (SI: 4e6).
+        qlearning_seeds: independent Q-learning runs.
+        key: integer seed of the Q-learning runs.
+
+    Returns:
+        The Figure.
+    """
+    del runs_dir
+    figure, axes = plt.subplots(1, 3, figsize=(13.5, 4.4), constrained_layout=True,
+                                gridspec_kw=dict(width_ratios=(1.0, 1.0, 0.75)))
+    base = preset("linear-I").env
+    for ax, k, letter in zip(axes[:2], PLANNER_STRENGTHS, "ab", strict=True):
+        env = dataclasses.replace(base, field=fields.linear(k))
+        dijkstra, astar = (planners.plan_env(env, method=method) for method in ("dijkstra",
+                                                                                 "astar"))
+        plot.trajectories(env.field, env.domain, [dijkstra.path], env.start, env.target,
+                          target_radius=float(env.target_radius),
+                          labels=[_plan_label("Dijkstra", dijkstra)], ax=ax)
+        # Dotted on top: the SI finds A*'s path identical to Dijkstra's.
+        ax.plot(astar.path[:, 0], astar.path[:, 1], linestyle=":", color=plot.OKABE_ITO[5],
+                linewidth=2.2, label=_plan_label("A*", astar))
+        _draw_optimal(ax, optimal_reference(env))
+        ax.set_title(f"({letter}) linear flow, k = {k}")
+        ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
+
+    env = qlearning.si_shear_env(QLEARNING_STRENGTH)
+    runs = qlearning.train(env, jax.random.split(jax.random.key(key), qlearning_seeds),
+                           qlearning_steps)
+    lengths = np.asarray(runs.greedy.length)
+    positions = np.asarray(runs.greedy.positions)
+    paths = [positions[i, : int(lengths[i]) + 1] for i in range(qlearning_seeds)]
+    plot.trajectories(env.field, env.domain, paths, env.start, env.target,
+                      target_radius=float(env.target_radius), arrows=False, ax=axes[2])
+    _draw_optimal(axes[2], optimal_reference(env))
+    arrived = int(np.sum(np.asarray(runs.greedy.arrived)))
+    axes[2].set_title(f"(c) Q-learning, k = {QLEARNING_STRENGTH}: "
+                      f"{arrived}/{qlearning_seeds} arrive")
+    axes[2].legend(loc="upper left", fontsize=6, framealpha=0.8)
+    return figure
+
+
+def figE1(runs_dir, *, references: Mapping | None = None) -> Figure:
+    """SI Fig. E.1: degenerate trajectories in linear-II and shear-II.
+
+    Each panel shows the critic's value map of one seed (background), the greedy paths of the
+    seeds that reach the target (all seeds if none does) in grey, two of identical step count
+    in colour (``degenerate_pair``; the value map is the first one's), their average, and the
+    exact optimum (dashed).
+
+    Arguments as ``fig3a``.
+    """
+    names = ("linear-II", "shear-II")
+    results = [load_result(runs_dir, name) for name in names]
+    figure, axes = plt.subplots(1, 2, figsize=(9.0, 4.6), constrained_layout=True,
+                                gridspec_kw=dict(width_ratios=(1.0, 0.6)))
+    for ax, name, result in zip(axes, names, results, strict=True):
+        env = result.config.env
+        reached = np.asarray(result.reached)
+        shown = np.flatnonzero(reached) if reached.any() else np.arange(len(reached))
+        pair = degenerate_pair(result)
+        seed = pair[0] if pair else best_seed(result)
+        plot.cell_map(critic_values(result, seed), env.domain, kind="value", ax=ax)
+        paths = greedy_paths(result)
+        plot.seed_paths([paths[i] for i in shown], env.start, env.target,
+                        highlight=tuple(int(np.flatnonzero(shown == i)[0]) for i in pair),
+                        ax=ax)
+        _draw_optimal(ax, _reference_for(name, env, references))
+        x_min, x_max, y_min, y_max = (float(v) for v in env.domain)
+        ax.set(xlim=(x_min, x_max), ylim=(y_min, y_max),
+               title=f"{name}: {len(shown)} paths" + (", two degenerate" if pair else ""))
+        ax.legend(loc="best", fontsize=7, framealpha=0.8)
+    return figure
+
+
+FIGURES: dict[str, Callable[..., Figure]] = {
+    "fig3a": fig3a, "fig3b": fig3b, "fig3c": fig3c, "fig3d": fig3d, "fig3e": fig3e,
+    "fig3f": fig3f, "figD1": figD1, "figE1": figE1,
+}
+# The presets whose saved results each figure reads.
+FIGURE_PRESETS: dict[str, tuple[str, ...]] = {
+    "fig3a": ("linear-I",), "fig3b": ("linear-II",), "fig3c": ("shear-I",),
+    "fig3d": ("shear-II",), "fig3e": ("grf2-I", "grf2-II"), "fig3f": ("grf4-I", "grf4-II"),
+    "figD1": (), "figE1": ("linear-II", "shear-II"),
+}
+
+
+def figure(name: str, runs_dir, **options) -> Figure:
+    """The figure called ``name`` (a key of ``FIGURES``) drawn from ``runs_dir``.
+
+    Raises:
+        ValueError: unknown figure name, or a missing or unreadable result.
+    """
+    if name not in FIGURES:
+        raise ValueError(f"unknown figure {name!r}; choose one of {', '.join(FIGURES)}")
+    return FIGURES[name](runs_dir, **options)
