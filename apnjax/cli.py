@@ -1,9 +1,14 @@
-"""The ``apnjax`` command line."""
+"""The ``apnjax`` command line: demo, train, optimal, figure, reproduce.
+
+``apnjax`` alone runs ``apnjax train``: a short fast-mode training of a few seeds on the
+linear-flow preset that prints the learned travel times against the optimum.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -36,21 +41,20 @@ def _demo(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from apnjax import config, io, optimal, preset
+    from apnjax import config, optimal, preset
     from apnjax.evaluate import format_summary, summarize
     from apnjax.train import train
 
     chosen = preset(args.preset, mode=args.mode)
     env = dataclasses.replace(chosen.env, charge_partial_step=not args.paper_reward)
-    changes = {} if args.updates is None else {"n_updates": args.updates}
-    try:
-        cfg = config.from_preset(dataclasses.replace(chosen, env=env), **changes)
-    except ValueError as error:  # e.g. --updates not a multiple of the curve interval
-        raise SystemExit(f"apnjax train: {error}") from error
+    changes = {}
+    if args.updates is not None:  # learning curves every few updates, dividing the total
+        changes = {"n_updates": args.updates, "curve_every": math.gcd(args.updates, 20)}
+    cfg = config.from_preset(dataclasses.replace(chosen, env=env), **changes)
     try:
         reference = optimal.exact(env.field, env.start, env.target, v0=env.v0,
                                   radius=env.target_radius).time
-    except TypeError:  # no closed-form optimum for this field
+    except (TypeError, RuntimeError):  # no closed-form optimum here: see `apnjax optimal`
         reference = None
     reward = "paper reward (whole steps)" if args.paper_reward else "reward per time used"
     print(f"preset {chosen.name}, {cfg.mode} mode, {args.seeds} seeds, {cfg.n_updates} "
@@ -58,29 +62,69 @@ def _train(args: argparse.Namespace) -> int:
     result = train(cfg, seeds=args.seeds, key=args.key, progress=not args.quiet)
     print(format_summary(summarize(result, reference)))
     if reference is not None:
-        floor = math.ceil(reference / env.dt) * env.dt
+        steps = math.ceil(reference / env.dt)
         print(f"(a whole-step reward cannot tell arrivals within a step apart: its best is "
-              f"{math.ceil(reference / env.dt)} steps, arrival in ({reference:.4f}, {floor:.4f}])")
-    if args.save:
-        io.save(result, args.save)
-        print(f"saved to {args.save}")
+              f"{steps} steps, arrival in ({reference:.4f}, {steps * env.dt:.4f}])")
+    if args.out:
+        from apnjax.figures import save_result
+
+        print(f"saved to {save_result(result, args.out, chosen.name)}")
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``apnjax`` command."""
+def _optimal(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from apnjax import preset
+    from apnjax.figures import atomic_write, optimal_reference
+
+    params = preset(args.preset).env
+    reference = optimal_reference(params, hj_grids=tuple(args.grid))
+    certified = "certified" if reference.certified else "NOT certified"
+    print(f"preset {args.preset}: T* = {reference.time:.6f} to the target ball of radius "
+          f"{float(params.target_radius):g} ({reference.method}, {certified})")
+    if reference.note:
+        print(reference.note)
+    if args.out:
+        atomic_write(args.out, lambda temporary: np.savetxt(
+            temporary, np.asarray(reference.path), delimiter=",", header="x,y", comments=""))
+        print(f"optimal path written to {args.out}")
+    return 0
+
+
+def _figure(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from apnjax.figures import figure, write_figure
+
+    drawn = figure(args.name, args.runs)
+    written = write_figure(drawn, Path(args.out) / args.name)
+    print("wrote " + ", ".join(str(path) for path in written))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from apnjax.reproduce import reproduce
+
+    outcome = reproduce(args.out, quick=args.quick, seeds=args.seeds, progress=not args.quiet)
+    print(f"results: {outcome.results_md}, {outcome.results_csv}; "
+          f"{len(outcome.figures)} figure files; {outcome.seconds:.0f} s")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
     from apnjax import PRESETS
 
-    parser = argparse.ArgumentParser(prog="apnjax", description=__doc__)
+    parser = argparse.ArgumentParser(prog="apnjax", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command")
+
     demo = commands.add_parser("demo", help="roll out a constant heading in a preset")
     demo.add_argument("--preset", default="linear-I", choices=PRESETS)
     demo.add_argument("--heading", type=float, default=72.0, help="heading in degrees")
     demo.set_defaults(run=_demo)
-    learn = commands.add_parser(
-        "train", help="train a few seeds and print the headline figures (the default)"
-    )
-    learn.add_argument("--preset", default="linear-I", choices=PRESETS)
+
+    learn = commands.add_parser("train", help="train seeds of a preset (the default command)")
+    learn.add_argument("preset", nargs="?", default="linear-I", choices=PRESETS)
     learn.add_argument("--mode", default="fast", choices=("fast", "paper"))
     learn.add_argument("--seeds", type=int, default=4)
     learn.add_argument("--updates", type=int, default=None,
@@ -88,14 +132,50 @@ def main(argv: list[str] | None = None) -> int:
     learn.add_argument("--key", type=int, default=0, help="random seed")
     learn.add_argument("--paper-reward", action="store_true",
                        help="charge every step in full (the paper) instead of the time used")
-    learn.add_argument("--save", default=None, help="write the result to this file")
+    learn.add_argument("--out", default=None,
+                       help="runs directory: the result goes to OUT/PRESET/result.pkl")
     learn.add_argument("--quiet", action="store_true", help="no progress bar")
     learn.set_defaults(run=_train)
+
+    best = commands.add_parser("optimal", help="the optimum of a preset (exact or HJ)")
+    best.add_argument("preset", choices=PRESETS)
+    best.add_argument("--grid", type=int, nargs="+", default=[201],
+                      help="HJ grid sizes for fields without a closed form")
+    best.add_argument("--out", default=None, help="write the optimal path here (CSV)")
+    best.set_defaults(run=_optimal)
+
+    from apnjax.figures import FIGURES
+
+    draw = commands.add_parser("figure", help="draw one of the paper's figures")
+    draw.add_argument("name", choices=tuple(FIGURES))
+    draw.add_argument("--from", dest="runs", required=True,
+                      help="runs directory written by `apnjax train --out` or `reproduce`")
+    draw.add_argument("--out", default="figures", help="folder for the PNG and PDF")
+    draw.set_defaults(run=_figure)
+
+    again = commands.add_parser("reproduce", help="every figure and the results table")
+    again.add_argument("--quick", action="store_true", help="a small version in minutes")
+    again.add_argument("--out", default="apnjax-reproduction", help="output folder")
+    again.add_argument("--seeds", type=int, default=None, help="seeds (default: the mode's)")
+    again.add_argument("--quiet", action="store_true", help="no progress bars")
+    again.set_defaults(run=_reproduce)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``apnjax`` command."""
+    parser = _parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # `apnjax [options]` is `apnjax train [options]`, the main job.
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        argv = ["train", *argv]
     args = parser.parse_args(argv)
-    if args.command is None:
-        args = parser.parse_args(["train", *(argv or [])])
     if args.command == "demo" and not math.isfinite(args.heading):
         parser.error("--heading must be finite")
-    if args.command == "train" and args.seeds < 1:
+    if getattr(args, "seeds", None) is not None and args.seeds < 1:
         parser.error("--seeds must be >= 1")
-    return args.run(args)
+    try:
+        return args.run(args)
+    except (ValueError, OSError) as error:
+        print(f"apnjax {args.command}: {error}", file=sys.stderr)
+        return 2
