@@ -14,8 +14,10 @@ Two modes:
   Monte-Carlo return to go, the advantage is Q - V(s), the policy loss is
   -(1/K) sum_i sum_t log pi(a_t|s_t) A_t and the critic loss (1/K) sum_i (1/T_i) sum_t
   (V(s_t) - Q_t)^2; two Adam optimisers with 1e-4 (actor) and 2e-4 (critic). The paper does
-  not give its discount; the default 1.0 makes the return exactly the negative travel time
-  in steps plus the goal reward, the quantity being minimised.
+  not give its discount; the default is 0.99. With 1.0 on linear-I, leaving the domain at
+  once (return -20.2) costs about what wandering until the episode limit does (-20), beats
+  leaving late, and all 20 seeds converged to it within 30k episodes; with 0.99 leaving
+  early is clearly worse than wandering and the episodes grew longer instead.
 * ``"fast"``: PPO on ``n_envs`` auto-resetting episodes x ``n_steps`` steps per update, GAE,
   ``n_epochs`` full-batch epochs, normalised advantages, gradient-norm clipping, a constant
   entropy bonus and a linearly decaying learning rate. The same networks, observation and
@@ -98,7 +100,7 @@ class TrainConfig:
     actor_lr: Any = 1e-4
     critic_lr: Any = 2e-4
     final_lr_fraction: Any = 1.0
-    discount: Any = 1.0
+    discount: Any = 0.99
     gae_lambda: Any = 0.9
     entropy_coef: Any = 0.0
     clip_eps: Any = 0.2
