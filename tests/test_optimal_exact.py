@@ -9,7 +9,7 @@ import pytest
 from scipy.optimize import minimize
 
 from apnjax import dynamics, fields
-from apnjax.optimal import exact
+from apnjax.optimal import exact, hj
 
 # setups.md: point targets (T*, initial heading in degrees) and ball targets (radius 0.1,
 # direct transcription, 4 decimals).
@@ -269,3 +269,19 @@ def test_bad_input_names_the_parameter(kwargs, match):
 def test_samples_must_be_an_integer_of_at_least_two():
     with pytest.raises(ValueError, match="samples"):
         exact(fields.linear(0.6), (0.0, 0.0), (5.0, 5.0), samples=1)
+
+
+def test_small_shear_ball_falls_back_to_the_boundary_circle():
+    # The shear-I preset's ball (radius 0.025): the coarse ray scan misses it; the optimum
+    # over the boundary circle must still be found, and agree with an HJ certificate.
+    field, start, target, radius = fields.shear(-0.5), (0.0, -1.0), (0.0, 1.0), 0.025
+    solution = exact(field, start, target, radius=radius)
+    assert solution.reachable
+    assert np.linalg.norm(solution.path[-1] - np.asarray(target)) == pytest.approx(radius,
+                                                                                   abs=1e-6)
+    point = exact(field, start, target).time
+    assert solution.time < point
+    flown = hj(field, (-0.475, 0.475, -1.075, 1.075), start, target,
+                              radius=radius, grid=101).flown_time
+    assert solution.time <= flown + 1e-6
+    assert flown / solution.time - 1 < 1e-3

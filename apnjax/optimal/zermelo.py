@@ -38,6 +38,7 @@ _SHEAR_SCAN_HEADINGS = 720
 _SHEAR_SCAN_STEPS = 2000  # at least
 _SCAN_STEP_LENGTH = 0.005  # at most, in units of the channel's half-width
 _BALL_SCAN_HEADINGS = 721
+_BOUNDARY_ANGLES = 16  # boundary points scanned when the ball scan finds no extremal
 _ENTRY_REFINEMENTS = 3  # coarse local minima of the entry time refined per ball solve
 _LARGEST_EXPONENT = 700.0  # e^700 ~ 1e304: the largest growth of the linear flow held
 
@@ -402,6 +403,35 @@ def _ball_extremal(rays, center: np.ndarray, radius: float) -> tuple[float, floa
     return best
 
 
+def _ball_by_boundary(make_rays, k: float, v0: float, start: np.ndarray, center: np.ndarray,
+                      radius: float) -> tuple[float, float]:
+    """(T*, psi0) into the ball as the fastest point target on its boundary circle.
+
+    Any path into the ball first touches the circle, so this is the ball optimum. It is the
+    slow but robust fallback for small balls that the coarse ray scan of ``_ball_extremal``
+    misses (seen for shear flows at radius 0.025).
+    """
+
+    def point_time(angle: float) -> tuple[float, float]:
+        point = center + radius * np.array([math.cos(angle), math.sin(angle)])
+        return _point_extremal(make_rays(k, v0, start, point))
+
+    angles = np.linspace(-math.pi, math.pi, _BOUNDARY_ANGLES, endpoint=False)
+    times = np.array([point_time(angle)[0] for angle in angles])
+    if not np.isfinite(times).any():
+        return math.inf, math.nan
+    best = int(np.argmin(times))
+    step = angles[1] - angles[0]
+    search = minimize_scalar(
+        lambda angle: point_time(angle)[0],
+        bounds=(angles[best] - step, angles[best] + step),
+        method="bounded",
+        options={"xatol": 1e-7, "maxiter": 25},
+    )
+    refined = point_time(float(search.x))
+    return min(refined, (float(times[best]), point_time(angles[best])[1]))
+
+
 def _validated_point(name: str, value) -> np.ndarray:
     point = np.asarray(value, dtype=np.float64)
     if point.shape != (2,):
@@ -482,6 +512,8 @@ def exact(
         time, psi0 = _point_extremal(rays)
     else:
         time, psi0 = _ball_extremal(rays, target, radius)
+        if not math.isfinite(time) and isinstance(rays, _ShearRays):
+            time, psi0 = _ball_by_boundary(_ShearRays, k, v0, start, target, radius)
     if not math.isfinite(time):
         if isinstance(rays, _ShearRays):  # never unreachable: the wall path always arrives
             raise RuntimeError(
