@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from apnjax.fields import Field, GridField
+from apnjax.optimal.gap import resample_path
 
 OKABE_ITO = (
     "#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#000000",
@@ -230,16 +231,6 @@ def learning_curves(
     if label is not None or reference is not None:
         ax.legend(fontsize=8)
     return figure
-
-
-def resample_path(path: np.ndarray, n: int = 200) -> np.ndarray:
-    """Resamples a path to n points equally spaced in arc length (shape (n, 2))."""
-    path = np.asarray(path, dtype=float)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
-    if arc[-1] == 0.0:
-        return np.repeat(path[:1], n, axis=0)
-    s = np.linspace(0.0, arc[-1], n)
-    return np.stack([np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1])], axis=-1)
 
 
 def seed_paths(

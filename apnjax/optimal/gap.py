@@ -58,13 +58,14 @@ def _time_and_path(name: str, value) -> tuple[float, np.ndarray]:
     return time, path
 
 
-def _resample(path: np.ndarray, count: int) -> np.ndarray:
-    """``count`` points evenly spaced in arc length along the polyline (its vertices if it
-    has no length)."""
+def resample_path(path: np.ndarray, count: int = 200) -> np.ndarray:
+    """``count`` points evenly spaced in arc length along the polyline, shape (count, 2)
+    (its first point repeated if it has no length)."""
+    path = np.asarray(path, dtype=float)
     lengths = np.linalg.norm(np.diff(path, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(lengths)])
     if arc[-1] == 0:
-        return path[:1]
+        return np.repeat(path[:1], count, axis=0)
     s = np.linspace(0.0, arc[-1], count)
     return np.stack([np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1])], axis=-1)
 
@@ -115,7 +116,7 @@ def optimality_gap(path_or_result, reference) -> OptimalityGap:
         relative = (time - reference_time) / reference_time
     else:
         relative = 0.0 if time == 0 else math.inf
-    along = _distance_to_polyline(_resample(path, _DISTANCE_SAMPLES), reference_path)
+    along = _distance_to_polyline(resample_path(path, _DISTANCE_SAMPLES), reference_path)
     at_vertices = _distance_to_polyline(path, reference_path)
     return OptimalityGap(
         relative_time_gap=float(relative),
