@@ -76,7 +76,8 @@ def _optimal(args: argparse.Namespace) -> int:
     import numpy as np
 
     from apnjax import preset
-    from apnjax.figures import atomic_write, optimal_reference
+    from apnjax.figures import optimal_reference
+    from apnjax.io import atomic_write
 
     params = preset(args.preset).env
     reference = optimal_reference(params, hj_grids=tuple(args.grid))

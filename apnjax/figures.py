@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -40,6 +38,7 @@ from apnjax import fields, io, plot
 from apnjax.agents import networks
 from apnjax.baselines import planners, qlearning
 from apnjax.env import EnvParams
+from apnjax.io import atomic_write
 from apnjax.optimal import exact, hj
 from apnjax.presets import PRESETS, preset
 
@@ -80,11 +79,7 @@ def save_result(result, runs_dir, name: str) -> Path:
         ValueError: unknown preset, or a directory that cannot be created or written.
     """
     path = result_path(runs_dir, name)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        io.save(result, path)
-    except OSError as error:
-        raise ValueError(f"cannot write the result {path}: {error}") from error
+    io.save(result, path)  # makes the folders; raises ValueError naming an unwritable path
     return path
 
 
@@ -110,36 +105,6 @@ def load_result(runs_dir, name: str):
     if not hasattr(result, "greedy") or not hasattr(result, "config"):
         raise ValueError(f"{path} is not a readable apnjax training result")
     return result
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write(path, write: Callable[[str], None]) -> Path:
-    """Calls ``write(temporary_name)`` and moves the file into place with ``os.replace``.
-
-    Raises:
-        ValueError: the file cannot be written (the message names ``path``).
-    """
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp",
-                                             dir=path.parent)
-        os.close(handle)
-    except OSError as error:
-        raise ValueError(f"cannot write {path}: {error}") from error
-    try:
-        write(temporary)
-        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes it private (0600)
-        os.replace(temporary, path)
-    except BaseException:
-        os.unlink(temporary)
-        raise
-    return path
 
 
 def write_figure(figure: Figure, stem, formats: Sequence[str] = ("png", "pdf"),

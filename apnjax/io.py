@@ -16,6 +16,8 @@ from __future__ import annotations
 import os
 import pickle
 import tempfile
+from collections.abc import Callable
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -56,15 +58,56 @@ def _to_device(x):
     return jax.numpy.asarray(x.view(np.ndarray)) if isinstance(x, _DeviceArray) else x
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path, write: Callable[[str], None]) -> Path:
+    """Calls ``write(temporary_name)`` and moves the file into place with ``os.replace``.
+
+    The temporary file sits beside ``path``, so an interrupted write never leaves a truncated
+    ``path``; the result gets the permissions of an ordinary new file.
+
+    Args:
+        path: the file to write; missing folders are made.
+        write: writes the content to the file name it is given.
+
+    Returns:
+        ``path`` as a ``Path``.
+
+    Raises:
+        ValueError: the file cannot be written (the message names ``path``).
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp",
+                                             dir=path.parent)
+        os.close(handle)
+    except OSError as error:
+        raise ValueError(f"cannot write {path}: {error}") from error
+    try:
+        write(temporary)
+        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes it private (0600)
+        os.replace(temporary, path)
+    except BaseException:
+        os.unlink(temporary)
+        raise
+    return path
+
+
 def save(result, path) -> None:
     """Writes a ``TrainResult`` to ``path`` atomically.
 
     Args:
         result: the result of ``train``, ``sweep`` (one element) or ``resume``.
-        path: the file to write (its folder must exist); an existing file is replaced.
+        path: the file to write (missing folders are made); an existing file is replaced.
 
     Raises:
         TypeError: ``result`` is not a ``TrainResult``.
+        ValueError: the file cannot be written.
     """
     from apnjax.train import TrainResult
 
@@ -72,22 +115,14 @@ def save(result, path) -> None:
         raise TypeError(f"save expects an apnjax TrainResult, got {type(result).__name__}")
     host = jax.tree.map(_to_host, result, is_leaf=_is_key)
     payload = {"format": _FORMAT, "version": _VERSION, "result": host}
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    handle, temporary = tempfile.mkstemp(prefix=".apnjax-", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(handle, "wb") as file:
+
+    def write(temporary: str) -> None:
+        with open(temporary, "wb") as file:
             pickle.dump(payload, file, protocol=pickle.HIGHEST_PROTOCOL)
             file.flush()
             os.fsync(file.fileno())
-        # mkstemp makes the file private; give it the permissions of an ordinary new file.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temporary, 0o666 & ~umask)
-        os.replace(temporary, path)
-    except BaseException:
-        os.unlink(temporary)
-        raise
+
+    atomic_write(path, write)
 
 
 def load(path):

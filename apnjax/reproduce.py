@@ -38,6 +38,7 @@ import numpy as np
 from apnjax import _checks, config, figures
 from apnjax.baselines import planners
 from apnjax.env import EnvParams
+from apnjax.io import atomic_write
 from apnjax.presets import PRESETS, TRAINING_MODES, preset
 from apnjax.train import train
 
@@ -285,7 +286,7 @@ def _write_text(path: Path, text: str) -> Path:
         with open(name, "w", encoding="utf-8") as file:
             file.write(text)
 
-    return figures.atomic_write(path, write)
+    return atomic_write(path, write)
 
 
 def _writable_directory(path: Path) -> Path:

@@ -52,21 +52,19 @@ def test_path_that_did_not_arrive_has_an_infinite_gap():
     assert gap.max_distance == pytest.approx(0.0)
 
 
+def straight_episode_params(field, max_steps):
+    """From (0, 0) to the ball of radius 0.1 around (2, 0), steps of dt = 0.5."""
+    return env.EnvParams(field=field, domain=(-1.0, 3.0, -1.0, 1.0), start=(0.0, 0.0),
+                         target=(2.0, 0.0), target_radius=0.1, dt=0.5, resolution=(8, 4),
+                         max_steps=max_steps)
+
+
 def test_results_and_trajectories_are_accepted():
     field = fields.linear(0.0)
     reference = exact(field, (0.0, 0.0), (2.0, 0.0), radius=0.1)
     assert optimality_gap(reference, reference).relative_time_gap == 0.0
     # An episode flown straight at the target with dt = 0.5 arrives at the optimum.
-    params = env.EnvParams(
-        field=field,
-        domain=(-1.0, 3.0, -1.0, 1.0),
-        start=(0.0, 0.0),
-        target=(2.0, 0.0),
-        target_radius=0.1,
-        dt=0.5,
-        resolution=(8, 4),
-        max_steps=10,
-    )
+    params = straight_episode_params(field, max_steps=10)
     trajectory = env.rollout(jax.random.key(0), params, lambda key, obs: jnp.int32(0))
     gap = optimality_gap(trajectory, reference)
     assert gap.relative_time_gap == pytest.approx(0.0, abs=1e-5)
@@ -75,16 +73,7 @@ def test_results_and_trajectories_are_accepted():
 
 def test_unarrived_trajectory_counts_as_infinite():
     field = fields.linear(0.0)
-    params = env.EnvParams(
-        field=field,
-        domain=(-1.0, 3.0, -1.0, 1.0),
-        start=(0.0, 0.0),
-        target=(2.0, 0.0),
-        target_radius=0.1,
-        dt=0.5,
-        resolution=(8, 4),
-        max_steps=2,
-    )
+    params = straight_episode_params(field, max_steps=2)
     trajectory = env.rollout(jax.random.key(0), params, lambda key, obs: jnp.int32(0))
     reference = exact(field, (0.0, 0.0), (2.0, 0.0), radius=0.1)
     assert optimality_gap(trajectory, reference).relative_time_gap == math.inf

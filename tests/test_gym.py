@@ -9,26 +9,16 @@ import pytest
 gymnasium = pytest.importorskip("gymnasium")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
+from test_env import make_params  # noqa: E402
 
-from apnjax import env, fields  # noqa: E402
+from apnjax import env  # noqa: E402
 from apnjax.gym import NavigationEnv, env_id  # noqa: E402
 from apnjax.presets import PRESETS, preset  # noqa: E402
 
 
 def straight_line_params(**overrides):
     """No flow, target 2.03 to the right of the start: heading 0 arrives within step 20."""
-    values = dict(
-        field=fields.linear(0.0),
-        domain=(-1.0, 3.0, -1.0, 3.0),
-        start=(0.0, 0.0),
-        target=(2.03, 0.0),
-        target_radius=0.1,
-        dt=0.1,
-        resolution=(40, 30),
-        max_steps=50,
-    )
-    values.update(overrides)
-    return env.EnvParams(**values)
+    return make_params(**{"resolution": (40, 30), **overrides})
 
 
 def gym_episode(gym_env, cell_policy, seed=0):
