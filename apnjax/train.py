@@ -43,6 +43,7 @@ import optax
 from jax import lax
 
 from apnjax import env as environment
+from apnjax import sharding
 from apnjax.agents import networks
 from apnjax.config import SWEEPABLE, TrainConfig, as_config, replace
 
@@ -858,16 +859,17 @@ def make_train(config):
 _SEED, _VALUE = "seed", "value"
 
 
-@jax.jit
-def _init_seeds(keys: Array, cfg: TrainConfig) -> RunnerState:
-    return jax.vmap(_init, in_axes=(0, None))(keys, cfg)
+@functools.partial(jax.jit, static_argnames="mesh")
+def _init_seeds(keys: Array, cfg: TrainConfig, mesh) -> RunnerState:
+    return sharding.constrain(jax.vmap(_init, in_axes=(0, None))(keys, cfg), mesh)
 
 
 # The runner is donated: its tables are updated in place instead of copied at every chunk.
-@functools.partial(jax.jit, static_argnames="n_updates", donate_argnums=0)
-def _run_seeds(runner: RunnerState, cfg: TrainConfig, n_updates: int):
+@functools.partial(jax.jit, static_argnames=("n_updates", "mesh"), donate_argnums=0)
+def _run_seeds(runner: RunnerState, cfg: TrainConfig, n_updates: int, mesh):
     run = functools.partial(_run, n_updates=n_updates, axes=(_SEED,))
-    return jax.vmap(run, in_axes=(0, None), axis_name=_SEED)(runner, cfg)
+    return sharding.constrain(jax.vmap(run, in_axes=(0, None), axis_name=_SEED)(runner, cfg),
+                              mesh)
 
 
 def _stack(configs: tuple[TrainConfig, ...]) -> TrainConfig:
@@ -875,17 +877,18 @@ def _stack(configs: tuple[TrainConfig, ...]) -> TrainConfig:
     return jax.tree.map(lambda *leaves: jnp.stack(leaves), *configs)
 
 
-@jax.jit
-def _init_sweep(keys: Array, configs: tuple[TrainConfig, ...]) -> RunnerState:
+@functools.partial(jax.jit, static_argnames="mesh")
+def _init_sweep(keys: Array, configs: tuple[TrainConfig, ...], mesh) -> RunnerState:
     init = jax.vmap(jax.vmap(_init, in_axes=(0, None)), in_axes=(None, 0))
-    return init(keys, _stack(configs))
+    return sharding.constrain(init(keys, _stack(configs)), mesh, seed_axis=1)
 
 
-@functools.partial(jax.jit, static_argnames="n_updates", donate_argnums=0)
-def _run_sweep(runner: RunnerState, configs: tuple[TrainConfig, ...], n_updates: int):
+@functools.partial(jax.jit, static_argnames=("n_updates", "mesh"), donate_argnums=0)
+def _run_sweep(runner: RunnerState, configs: tuple[TrainConfig, ...], n_updates: int, mesh):
     run = functools.partial(_run, n_updates=n_updates, axes=(_VALUE, _SEED))
     over_seeds = jax.vmap(run, in_axes=(0, None), axis_name=_SEED)
-    return jax.vmap(over_seeds, in_axes=(0, 0), axis_name=_VALUE)(runner, _stack(configs))
+    outputs = jax.vmap(over_seeds, in_axes=(0, 0), axis_name=_VALUE)(runner, _stack(configs))
+    return sharding.constrain(outputs, mesh, seed_axis=1)
 
 
 def _seed_keys(seeds: int, key: int) -> Array:
@@ -925,7 +928,7 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
     Returns:
         (runner, curves, greedy, wall_seconds), continuing ``earlier``'s curves and clock.
     """
-    done = int(np.asarray(runner.update).ravel()[0])
+    done = int(np.asarray(sharding.gather(runner.update)).ravel()[0])
     chunks = _chunks_to_run(cfg, done, stop_after)
     bar = None
     if progress:
@@ -938,6 +941,7 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
     try:
         for _ in range(chunks):
             runner, point, greedy = run(runner, run_cfg, n_updates=cfg.curve_every)
+            point = sharding.gather(point)
             jax.block_until_ready(point)
             seconds.append(clock_offset + time.perf_counter() - started)
             points.append(jax.tree.map(lambda x: x[..., None], point))
@@ -955,12 +959,18 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
     if earlier is not None:
         points.insert(0, earlier.curves)
         seconds = [*np.asarray(earlier.wall_seconds), *seconds]
-    curves = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=-1), *points) if points else None
+    # Through the host: the parts may lie on different devices (a run resumed elsewhere).
+    curves = jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs, axis=-1)),
+                          *points) if points else None
+    # On several hosts the result is copied to every process, so that saving, evaluating
+    # and plotting work there as on one host; on one host it stays where it is.
+    runner, greedy = sharding.gather((runner, greedy))
     return runner, curves, greedy, np.asarray(seconds, dtype=np.float64)
 
 
 def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
-          stop_after: int | None = None, time_limit: float | None = None) -> TrainResult:
+          stop_after: int | None = None, time_limit: float | None = None,
+          devices=None) -> TrainResult:
     """Trains ``seeds`` independent agents at once, in one compiled program.
 
     Args:
@@ -973,6 +983,8 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
         time_limit: stop after the first chunk of ``curve_every`` updates that ends later
             than this many seconds after the start (None: no limit); continue with
             ``resume``.
+        devices: the devices to spread the seeds over (default ``jax.devices()``; see
+            ``apnjax.sharding``). The result does not depend on them.
 
     Returns:
         A ``TrainResult`` with a leading seed axis.
@@ -985,13 +997,15 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
     keys = _seed_keys(seeds, key)
     _chunks_to_run(cfg, 0, stop_after)  # checks stop_after before anything compiles
     _check_time_limit(time_limit)
-    runner = _init_seeds(keys, cfg)
-    return TrainResult(cfg, *_drive(_run_seeds, runner, cfg, cfg, None, stop_after, progress,
+    mesh = sharding.seed_mesh(seeds, devices)
+    runner = _init_seeds(sharding.distribute(keys, mesh), cfg, mesh)
+    run = functools.partial(_run_seeds, mesh=mesh)
+    return TrainResult(cfg, *_drive(run, runner, cfg, cfg, None, stop_after, progress,
                                     started, time_limit))
 
 
 def resume(result: TrainResult, progress: bool = True, stop_after: int | None = None,
-           time_limit: float | None = None) -> TrainResult:
+           time_limit: float | None = None, devices=None) -> TrainResult:
     """Continues a (saved and loaded) run towards its ``n_updates``.
 
     The continuation equals the run that was never interrupted. To train longer than
@@ -1003,6 +1017,7 @@ def resume(result: TrainResult, progress: bool = True, stop_after: int | None = 
         progress: show a progress bar.
         stop_after: stop after this many more updates (a multiple of ``curve_every``).
         time_limit: as for ``train``, in seconds from this call.
+        devices: as for ``train`` (need not be the devices of the first part).
 
     Returns:
         The ``TrainResult`` with the curves of both parts.
@@ -1010,12 +1025,15 @@ def resume(result: TrainResult, progress: bool = True, stop_after: int | None = 
     started = time.perf_counter()
     cfg = result.config
     _check_time_limit(time_limit)
-    runner = jax.tree.map(jnp.copy, result.state)  # the chunks donate (consume) their input
-    return TrainResult(cfg, *_drive(_run_seeds, runner, cfg, cfg, result, stop_after, progress,
+    mesh = sharding.seed_mesh(len(result.state.update), devices)
+    # A fresh copy: the chunks donate (consume) their input.
+    runner = sharding.distribute(result.state, mesh)
+    run = functools.partial(_run_seeds, mesh=mesh)
+    return TrainResult(cfg, *_drive(run, runner, cfg, cfg, result, stop_after, progress,
                                     started, time_limit))
 
 
-def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True,
+def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=None,
           **values) -> list[TrainResult]:
     """Trains every value of the swept settings x ``seeds``, all in one compiled program.
 
@@ -1026,7 +1044,8 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True,
 
     Args:
         config: a ``TrainConfig`` or a ``Preset``.
-        seeds, key, progress: as for ``train``.
+        seeds, key, progress, devices: as for ``train`` (the seeds are spread over the
+            devices; every device runs every swept value).
         **values: sequences of values for any of ``apnjax.config.SWEEPABLE``.
 
     Returns:
@@ -1048,9 +1067,12 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True,
     n_values = next(iter(lengths.values()))
     configs = tuple(replace(cfg, **{name: v[i] for name, v in values.items()})
                     for i in range(n_values))
-    runner = _init_sweep(_seed_keys(seeds, key), configs)
-    runner, curves, greedy, seconds = _drive(_run_sweep, runner, cfg, configs, None, None,
-                                             progress, started)
+    mesh = sharding.seed_mesh(seeds, devices)
+    keys = sharding.distribute(_seed_keys(seeds, key), mesh)
+    runner = _init_sweep(keys, configs, mesh)
+    run = functools.partial(_run_sweep, mesh=mesh)
+    runner, curves, greedy, seconds = _drive(run, runner, cfg, configs, None, None, progress,
+                                             started)
     return [TrainResult(c, *jax.tree.map(lambda x, i=i: x[i], (runner, curves, greedy)), seconds)
             for i, c in enumerate(configs)]
 

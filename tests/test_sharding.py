@@ -1,0 +1,60 @@
+import os
+import pickle
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import pytest
+from test_train import _fast, _host, _leaves_close
+
+from apnjax import sharding, train
+
+RUNNER = Path(__file__).with_name("multidevice_run.py")
+
+
+def _environment(**extra) -> dict:
+    inherited = {name: value for name, value in os.environ.items() if name != "XLA_FLAGS"}
+    return {**inherited, "JAX_PLATFORMS": "cpu", **extra}
+
+
+def test_seed_mesh_checks_its_arguments():
+    assert sharding.seed_mesh(5).devices.tolist() == jax.devices()[:1]
+    assert sharding.seed_mesh(4).axis_names == (sharding.SEED_AXIS,)
+    with pytest.raises(ValueError, match="seeds"):
+        sharding.seed_mesh(0)
+    with pytest.raises(ValueError, match="at least one device"):
+        sharding.seed_mesh(2, devices=[])
+    with pytest.raises(TypeError, match="jax.Device"):
+        sharding.seed_mesh(2, devices=["cpu"])
+
+
+def test_two_devices_give_the_one_device_result(tmp_path):
+    out = tmp_path / "ok"
+    subprocess.run([sys.executable, str(RUNNER), "devices", str(out)], check=True,
+                   env=_environment(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+                   cwd=RUNNER.parent, timeout=600)
+    assert out.read_text() == "ok"
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("localhost", 0))
+        return probe.getsockname()[1]
+
+
+def test_two_processes_give_the_one_process_result(tmp_path):
+    out, port = tmp_path / "result.pkl", str(_free_port())
+    workers = [subprocess.Popen([sys.executable, str(RUNNER), "process", str(rank), "2", port,
+                                 str(out)], env=_environment(), cwd=RUNNER.parent)
+               for rank in range(2)]
+    try:
+        assert [worker.wait(timeout=600) for worker in workers] == [0, 0]
+    finally:
+        for worker in workers:
+            worker.kill()
+    with open(out, "rb") as file:
+        together = pickle.load(file)
+    alone = train(_fast(), seeds=4, key=3, progress=False)
+    _leaves_close(together, _host((alone.state, alone.curves, alone.greedy)))
