@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apnjax.agents import networks
+from apnjax.agents import cells, networks
 from apnjax.config import TrainConfig, as_config
 from apnjax.env import Trajectory
 from apnjax.optimal.gap import optimality_gap
@@ -55,7 +55,7 @@ class Evaluation(NamedTuple):
 
 @functools.partial(jax.jit, static_argnames="batch_ndim")
 def _greedy(params, cfg: TrainConfig, batch_ndim: int) -> Trajectory:
-    actor, _ = networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width)
+    actor = cells.networks_for(cfg).actor
 
     def one(variables):
         return networks.greedy_rollout(actor, variables, cfg.env)

@@ -35,7 +35,7 @@ from matplotlib.figure import Figure
 
 from apnjax import env as environment
 from apnjax import fields, io, plot
-from apnjax.agents import networks
+from apnjax.agents import cells
 from apnjax.baselines import planners, qlearning
 from apnjax.env import EnvParams
 from apnjax.io import atomic_write
@@ -238,7 +238,7 @@ def _cell_grid(values: jax.Array, env: EnvParams) -> np.ndarray:
 def policy_headings(result, seed: int) -> np.ndarray:
     """The greedy heading (radians) of every cell for one seed, shape (nx, ny)."""
     cfg = result.config
-    actor, _ = networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width)
+    actor = cells.networks_for(cfg).actor
     logits = actor.apply(_seed_params(result.state.actor.params, seed),
                          jnp.arange(cfg.env.n_cells))
     return _cell_grid(environment.heading_of(jnp.argmax(logits, axis=-1), cfg.env), cfg.env)
@@ -247,7 +247,7 @@ def policy_headings(result, seed: int) -> np.ndarray:
 def critic_values(result, seed: int) -> np.ndarray:
     """The critic's value V of every cell for one seed, shape (nx, ny)."""
     cfg = result.config
-    _, critic = networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width)
+    critic = cells.networks_for(cfg).critic
     values = critic.apply(_seed_params(result.state.critic.params, seed),
                           jnp.arange(cfg.env.n_cells))
     return _cell_grid(values, cfg.env)

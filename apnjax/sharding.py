@@ -70,6 +70,26 @@ def constrain(tree, mesh: Mesh, seed_axis: int = 0):
         x, NamedSharding(mesh, _spec(x, seed_axis))), tree)
 
 
+def per_device(fn, mesh: Mesh, keys, *replicated, seed_axis: int = 0):
+    """``fn(local_keys, *replicated)`` on every device of ``mesh``, for its own seeds.
+
+    Args:
+        fn: maps a device's share of ``keys`` (and the ``replicated`` arguments) to a pytree
+            whose axis ``seed_axis`` runs over those seeds.
+        mesh: from ``seed_mesh``.
+        keys: one entry per seed (leading axis).
+        *replicated: arguments every device sees whole.
+        seed_axis: the position of the seed axis in ``fn``'s outputs.
+
+    Returns:
+        ``fn``'s outputs over all seeds, sharded along the seed axis.
+    """
+    out_specs = PartitionSpec(*(None,) * seed_axis, SEED_AXIS)
+    in_specs = (PartitionSpec(SEED_AXIS),) + (PartitionSpec(),) * len(replicated)
+    return jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs)(keys,
+                                                                              *replicated)
+
+
 def _is_key(x) -> bool:
     return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
@@ -121,4 +141,4 @@ def gather(tree):
     return jax.tree.map(local, tree, is_leaf=_is_key)
 
 
-__all__ = ["SEED_AXIS", "constrain", "distribute", "gather", "seed_mesh"]
+__all__ = ["SEED_AXIS", "constrain", "distribute", "gather", "per_device", "seed_mesh"]

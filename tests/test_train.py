@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from apnjax import config, env, fields, preset
-from apnjax.agents import networks
+from apnjax.agents import cells, networks, optimiser, returns, rollouts
 from apnjax.env import EnvParams
 
 # The package exports functions named like these modules: import the modules by name.
@@ -64,8 +64,8 @@ def _leaves_close(a, b, rtol=1e-5, atol=1e-6):
 def test_discounted_returns_by_hand_and_dead_steps_are_zero():
     rewards = jnp.array([[-1.0, -1.0, 10.0, 123.0], [-2.0, 55.0, 66.0, 77.0]])
     live = jnp.arange(4) < jnp.array([3, 1])[:, None]
-    returns = training.discounted_returns(rewards, live, 0.5)
-    np.testing.assert_allclose(returns, [[1.0, 4.0, 10.0, 0.0], [-2.0, 0.0, 0.0, 0.0]])
+    to_go = returns.discounted_returns(rewards, live, 0.5)
+    np.testing.assert_allclose(to_go, [[1.0, 4.0, 10.0, 0.0], [-2.0, 0.0, 0.0, 0.0]])
 
 
 def test_gae_matches_a_python_loop():
@@ -73,7 +73,7 @@ def test_gae_matches_a_python_loop():
     steps, envs, gamma, lam = 7, 3, 0.9, 0.8
     rewards, values, next_values = (rng.normal(size=(steps, envs)) for _ in range(3))
     dones = rng.random((steps, envs)) < 0.3
-    advantages, targets = training.gae(jnp.asarray(rewards), jnp.asarray(values),
+    advantages, targets = returns.gae(jnp.asarray(rewards), jnp.asarray(values),
                                        jnp.asarray(next_values), jnp.asarray(dones), gamma, lam)
     expected = np.zeros((steps, envs))
     following = np.zeros(envs)
@@ -95,7 +95,7 @@ def _random_variables(module, key):
 
 
 def _nets_and_params(cfg, seed=0):
-    nets = training._networks(cfg)
+    nets = cells.networks_for(cfg)
     keys = jax.random.split(jax.random.key(seed), 2)
     return nets, _random_variables(nets.actor, keys[0]), _random_variables(nets.critic, keys[1])
 
@@ -106,7 +106,7 @@ def test_paper_loss_by_hand_ignores_steps_after_the_end():
 
     def episodes(garbage):
         # Episode 0: cells 5, 6, 7, length 3; episode 1: cell 5, length 1; the rest is junk.
-        return training.Episodes(
+        return rollouts.Episodes(
             cells=jnp.array([[5, 6, 7, garbage], [5, garbage, 9, 10]]),
             actions=jnp.array([[1, 2, 1, 3], [1, garbage % 8, 0, 4]]),
             rewards=jnp.array([[-1.0, -1.0, 10.0, 1e3 + garbage], [-2.0, 5.0, -9.0, 7.0]]),
@@ -129,8 +129,8 @@ def test_paper_loss_by_hand_ignores_steps_after_the_end():
 
     @jax.jit
     def gradients(episodes):
-        batch = training.paper_batch(episodes, nets.critic, critic_params, cfg)
-        return training.cell_gradients(nets, actor_params, critic_params, batch, cfg)
+        batch = rollouts.paper_batch(episodes, nets.critic, critic_params, cfg)
+        return cells.cell_gradients(nets, actor_params, critic_params, batch, cfg)
 
     for garbage in (8, 150):
         grads = gradients(episodes(garbage))
@@ -154,12 +154,12 @@ def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
     old_log_probs = jax.nn.log_softmax(nets.actor.apply(old_actor, obs))
     old_log_prob = jnp.take_along_axis(old_log_probs, actions[..., None], -1)[..., 0]
     zeros = jnp.zeros((steps, envs))
-    trans = training.Transitions(obs, actions, old_log_prob, rewards, dones, zeros, zeros, dones)
+    trans = rollouts.Transitions(obs, actions, old_log_prob, rewards, dones, zeros, zeros, dones)
 
     def reference_loss(actor_vars, critic_vars):
         values_all = nets.critic.apply(critic_vars, jnp.concatenate([obs, last_obs[None]]))
         fixed = jax.lax.stop_gradient(values_all)
-        advantage, target = training.gae(rewards, fixed[:-1], fixed[1:], dones, cfg.discount,
+        advantage, target = returns.gae(rewards, fixed[:-1], fixed[1:], dones, cfg.discount,
                                          cfg.gae_lambda)
         advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
         log_probs = jax.nn.log_softmax(nets.actor.apply(actor_vars, obs))
@@ -175,8 +175,8 @@ def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
 
     @jax.jit
     def gradients(trans, last_obs):
-        batch = training.fast_batch(trans, last_obs, nets.critic, critic_params, cfg)
-        return training.cell_gradients(nets, actor_params, critic_params, batch, cfg)
+        batch = rollouts.fast_batch(trans, last_obs, nets.critic, critic_params, cfg)
+        return cells.cell_gradients(nets, actor_params, critic_params, batch, cfg)
 
     _leaves_close(gradients(trans, last_obs), expected, rtol=1e-4, atol=1e-6)
 
@@ -187,7 +187,7 @@ def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
 def test_paper_rollout_records_complete_episodes_in_a_slot_pool():
     cfg = _paper(episodes_per_update=5, paper_slots=2)
     nets, actor_params, _ = _nets_and_params(cfg)
-    episodes = jax.jit(lambda k: training.paper_rollout(k, nets.actor, actor_params, cfg))(
+    episodes = jax.jit(lambda k: rollouts.paper_rollout(k, nets.actor, actor_params, cfg))(
         jax.random.key(3))
     lengths = np.asarray(episodes.lengths)
     assert np.all(lengths >= 1) and np.all(lengths <= SMALL.max_steps)
@@ -216,9 +216,9 @@ def _one_step(cfg, batch, states=None):
     if states is None:
         states = []
         for module, params in ((nets.actor, actor_params), (nets.critic, critic_params)):
-            fresh = training._init_network(module, jax.random.key(0), cfg)
+            fresh = optimiser.init_network(module, jax.random.key(0), cfg)
             states.append(fresh._replace(params=params))
-    return jax.jit(lambda a, c: training._optimise(nets, a, c, batch, cfg, None))(*states)
+    return jax.jit(lambda a, c: optimiser.optimise(nets, a, c, batch, cfg, None))(*states)
 
 
 def _batch_over(cells, cfg, seed):
@@ -227,9 +227,9 @@ def _batch_over(cells, cfg, seed):
     n = len(cells)
     rewards = jax.random.normal(jax.random.key(seed), (1, n))
     actions = jax.random.randint(jax.random.key(seed + 1), (1, n), 0, 8)
-    episodes = training.Episodes(jnp.asarray(cells)[None], actions, rewards, jnp.array([n]),
+    episodes = rollouts.Episodes(jnp.asarray(cells)[None], actions, rewards, jnp.array([n]),
                                  jnp.array([False]), jnp.int32(n))
-    return training.paper_batch(episodes, nets.critic, critic_params, cfg)
+    return rollouts.paper_batch(episodes, nets.critic, critic_params, cfg)
 
 
 @pytest.mark.parametrize("clip", [None, 0.05])

@@ -1,4 +1,10 @@
-"""Agents: the actor and critic networks of the paper (row-lookup first layer)."""
+"""Agents: the paper's networks and how they learn.
+
+``networks`` (actor and critic with a row-lookup first layer), ``rollouts`` (the stochastic
+policy's episodes and the batches they make), ``returns`` (Monte-Carlo returns, GAE),
+``cells`` (a batch summed per distinct cell; gradients row by row) and ``optimiser`` (Adam,
+dense or on the visited rows). ``apnjax.train`` puts them together.
+"""
 
 from apnjax.agents.networks import Actor, CellDense, Critic, greedy_rollout, make_networks
 

@@ -1,0 +1,260 @@
+"""Rollouts of the stochastic policy and the batches they make.
+
+Paper mode runs ``episodes_per_update`` complete episodes in ``paper_slots`` slots (a slot
+whose episode ends starts the next one, so few simulated steps are dead) and takes
+Monte-Carlo returns; fast mode steps ``n_envs`` auto-resetting episodes ``n_steps`` times and
+takes GAE. Either way the samples end up summed per cell in a ``cells.CellBatch``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import TYPE_CHECKING, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from apnjax import env as environment
+from apnjax.agents import cells, networks, returns
+
+if TYPE_CHECKING:  # agents sit above the config layer: they only read its fields
+    from apnjax.config import TrainConfig
+
+Array = jax.Array
+
+
+def _sample_from(key: Array, log_probs: Array) -> tuple[Array, Array]:
+    """Samples one action per row of ``log_probs`` (by inverse CDF: one uniform per row)."""
+    cumulative = jnp.cumsum(jnp.exp(log_probs), axis=-1)
+    uniform = jax.random.uniform(key, log_probs.shape[:-1] + (1,)) * cumulative[..., -1:]
+    action = jnp.minimum(jnp.sum(cumulative < uniform, axis=-1), log_probs.shape[-1] - 1)
+    log_prob = jnp.take_along_axis(log_probs, action[..., None], -1)[..., 0]
+    return action.astype(jnp.int32), log_prob
+
+
+def _sample(key: Array, actor: networks.Actor, params, obs: Array) -> tuple[Array, Array]:
+    return _sample_from(key, jax.nn.log_softmax(actor.apply(params, obs)))
+
+
+class Episodes(NamedTuple):
+    """Paper mode's K complete episodes, padded to ``max_steps``.
+
+    Attributes:
+        cells: (K, max_steps) the observed cell before each step (0 after the end).
+        actions: (K, max_steps) the actions taken (0 after the end).
+        rewards: (K, max_steps) the rewards (0 after the end).
+        lengths: (K,) steps of each episode.
+        arrived: (K,) whether it reached the target.
+        iterations: steps the slots were stepped (the same for all slots).
+    """
+
+    cells: Array
+    actions: Array
+    rewards: Array
+    lengths: Array
+    arrived: Array
+    iterations: Array
+
+
+def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
+                  axes=None) -> Episodes:
+    """Runs ``episodes_per_update`` complete episodes in ``paper_slots`` parallel slots.
+
+    A slot whose episode ends starts the next unstarted one, so the loop runs about
+    sum(lengths) / slots steps; a slot with nothing left to run idles.
+    """
+    env_params = cfg.env
+    episodes, slots, max_steps = cfg.episodes_per_update, cfg.paper_slots, env_params.max_steps
+    start_obs, start_state = environment.reset(key, env_params)
+    broadcast = functools.partial(jax.tree.map, lambda x: jnp.broadcast_to(x, (slots, *x.shape)))
+    step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
+
+    def keep_going(carry):
+        return cells.loop_count((carry["finished"] < episodes).astype(jnp.int32), axes) > 0
+
+    def body(carry):
+        key, action_key = jax.random.split(carry["key"])
+        episode, t = carry["episode"], carry["t"]
+        active = episode >= 0
+        action, _ = _sample(action_key, actor, params, carry["obs"])
+        obs, state, reward, terminated, truncated, info = step(
+            key, carry["state"], action, env_params
+        )
+        where = (jnp.where(active, episode, episodes), t)  # idle slots write nowhere
+        done = active & (terminated | truncated)
+        ended = jnp.where(done, episode, episodes)
+        rank = jnp.cumsum(done) - 1
+        following = carry["started"] + rank
+        episode = jnp.where(done, jnp.where(following < episodes, following, -1), episode)
+        restart = done | ~active
+        return dict(
+            key=key,
+            state=jax.tree.map(lambda s, n: jnp.where(_rows(restart, n), s, n),
+                               broadcast(start_state), state),
+            obs=jnp.where(restart, start_obs, obs),
+            episode=episode,
+            t=jnp.where(restart, 0, t + 1),
+            started=jnp.minimum(carry["started"] + jnp.sum(done), episodes),
+            finished=carry["finished"] + jnp.sum(done),
+            cells=carry["cells"].at[where].set(carry["obs"], mode="drop"),
+            actions=carry["actions"].at[where].set(action, mode="drop"),
+            rewards=carry["rewards"].at[where].set(reward, mode="drop"),
+            lengths=carry["lengths"].at[ended].set(t + 1, mode="drop"),
+            arrived=carry["arrived"].at[ended].set(info["arrived"], mode="drop"),
+            iterations=carry["iterations"] + 1,
+        )
+
+    carry = dict(
+        key=key, state=broadcast(start_state), obs=jnp.full(slots, start_obs),
+        episode=jnp.arange(slots), t=jnp.zeros(slots, jnp.int32),
+        started=jnp.int32(slots), finished=jnp.int32(0),
+        cells=jnp.zeros((episodes, max_steps), jnp.int32),
+        actions=jnp.zeros((episodes, max_steps), jnp.int32),
+        rewards=jnp.zeros((episodes, max_steps)),
+        lengths=jnp.zeros(episodes, jnp.int32), arrived=jnp.zeros(episodes, bool),
+        iterations=jnp.int32(0),
+    )
+    carry = lax.while_loop(keep_going, body, carry)
+    return Episodes(carry["cells"], carry["actions"], carry["rewards"], carry["lengths"],
+                    carry["arrived"], carry["iterations"])
+
+
+def _rows(mask: Array, like: Array) -> Array:
+    return mask.reshape(mask.shape + (1,) * (like.ndim - mask.ndim))
+
+
+def paper_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg: TrainConfig,
+                axes=None) -> cells.CellBatch:
+    """The paper's update targets, summed per cell.
+
+    Q is the discounted return to go, A = Q - V(s); the policy loss
+    -(1/K) sum_i sum_t log pi A gives every sample the actor weight 1/K and the critic loss
+    (1/K) sum_i (1/T_i) sum_t (V - Q)^2 the critic weight 1/(K T_i). Steps after an
+    episode's end carry no weight.
+
+    Args:
+        episodes: the K padded episodes.
+        critic, critic_params: the value network (evaluated on the distinct cells only).
+        cfg: the configuration.
+        axes: vmap axis names shared by the seeds, or None.
+
+    Returns:
+        The ``cells.CellBatch``.
+    """
+    n_episodes, max_steps = episodes.cells.shape
+    live = jnp.arange(max_steps) < episodes.lengths[:, None]
+    index = cells.index_cells(episodes.cells, live, cfg)
+    values_of = cells.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
+    returns_to_go = returns.discounted_returns(episodes.rewards, live, cfg.discount)
+    actor_weight = jnp.full(live.shape, 1.0 / n_episodes)
+    value_weight = jnp.broadcast_to(
+        1.0 / (n_episodes * jnp.maximum(episodes.lengths, 1)[:, None]), live.shape
+    )
+    return cells.aggregate(index, episodes.actions, live, actor_weight,
+                           returns_to_go - values_of, value_weight, returns_to_go, None,
+                           cfg.env.n_headings)
+
+
+class EnvPool(NamedTuple):
+    """Fast mode: the auto-resetting episodes carried from one update to the next."""
+
+    state: environment.EnvState
+    obs: Array
+    episode_return: Array
+
+
+def new_pool(key: Array, cfg: TrainConfig) -> EnvPool:
+    """``n_envs`` episodes at the start."""
+    obs, state = environment.reset(key, cfg.env)
+    n = cfg.n_envs
+    return EnvPool(jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), state),
+                   jnp.full(n, obs), jnp.zeros(n))
+
+
+class Transitions(NamedTuple):
+    """Fast mode's rollout: (n_steps, n_envs) arrays of auto-resetting episodes.
+
+    Attributes:
+        obs: the cell observed before the step.
+        actions: the action taken.
+        log_probs: its log-probability under the rollout policy.
+        rewards: the reward.
+        dones: whether the episode ended with this step (the next obs is the start).
+        returns: the return of the episode that ended here (0 elsewhere).
+        lengths: its length (0 elsewhere).
+        arrived: whether it ended at the target.
+    """
+
+    obs: Array
+    actions: Array
+    log_probs: Array
+    rewards: Array
+    dones: Array
+    returns: Array
+    lengths: Array
+    arrived: Array
+
+
+def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
+                 cfg: TrainConfig) -> tuple[EnvPool, Transitions]:
+    """Steps the pool's ``n_envs`` episodes ``n_steps`` times, restarting those that end.
+
+    Returns:
+        (the pool after the last step, the ``Transitions``).
+    """
+    env_params = cfg.env
+    start_obs, start_state = environment.reset(key, env_params)
+    step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
+    # n_envs x n_steps forward passes would outnumber the cells: evaluate the policy of every
+    # cell once (the parameters do not change during the rollout) and look it up.
+    log_policy = jax.nn.log_softmax(actor.apply(params, jnp.arange(env_params.n_cells)))
+
+    def one_step(pool, step_key):
+        action, log_prob = _sample_from(step_key, log_policy[pool.obs])
+        obs, state, reward, terminated, truncated, info = step(step_key, pool.state, action,
+                                                                env_params)
+        done = terminated | truncated
+        episode_return = pool.episode_return + reward
+        record = Transitions(pool.obs, action, log_prob, reward, done,
+                              jnp.where(done, episode_return, 0.0),
+                              jnp.where(done, state.step, 0), done & info["arrived"])
+        state = jax.tree.map(lambda s, n: jnp.where(_rows(done, n), s, n), start_state, state)
+        pool = EnvPool(state, jnp.where(done, start_obs, obs),
+                       jnp.where(done, 0.0, episode_return))
+        return pool, record
+
+    return lax.scan(one_step, pool, jax.random.split(key, cfg.n_steps))
+
+
+def fast_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, critic_params,
+               cfg: TrainConfig, axes=None) -> cells.CellBatch:
+    """Fast mode's PPO targets (GAE advantages, value targets), summed per cell.
+
+    Every sample gets the weight 1/(n_steps n_envs) in the policy, entropy and value losses.
+
+    Args:
+        trans: the rollout.
+        last_obs: (n_envs,) the cells after its last step (for bootstrapping).
+        critic, critic_params: the value network (evaluated on the distinct cells only).
+        cfg: the configuration.
+        axes: vmap axis names shared by the seeds, or None.
+
+    Returns:
+        The ``cells.CellBatch``.
+    """
+    observed = jnp.concatenate([trans.obs, last_obs[None]])
+    index = cells.index_cells(observed, jnp.ones(observed.shape, bool), cfg)
+    values = cells.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
+    advantages, targets = returns.gae(trans.rewards, values[:-1], values[1:], trans.dones,
+                                      cfg.discount, cfg.gae_lambda)
+    if cfg.normalize_advantages:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    weight = jnp.full(advantages.shape, 1.0 / advantages.size)
+    return cells.aggregate(index._replace(inverse=index.inverse[:-1]), trans.actions,
+                           jnp.ones(advantages.shape, bool), weight, advantages, weight,
+                           targets, trans.log_probs, cfg.env.n_headings)
+
+
+__all__ = ["EnvPool", "Episodes", "Transitions", "fast_batch", "fast_rollout", "new_pool",
+           "paper_batch", "paper_rollout"]
