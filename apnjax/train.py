@@ -5,7 +5,8 @@ seed (PureJaxRL style: a ``lax.scan`` over updates with the rollout inside); ``j
 jax.vmap(make_train(cfg)))(keys)`` trains many. ``train(cfg, seeds)`` runs the same updates in
 jitted chunks of ``cfg.curve_every`` updates, vmapped over seeds, so that a progress bar can
 show between chunks; ``sweep`` adds a vmap over swept config values (one compilation for the
-whole sweep); ``resume`` continues a saved run.
+whole sweep); ``resume`` continues a saved run. All three lay the seed axis over the devices
+(``apnjax.sharding``).
 
 How an update works (both modes), module by module:
 

@@ -11,7 +11,8 @@ layer of N = n_cells units, both fed the one-hot cell image.
   adapter, 10 episodes per update, Monte-Carlo returns (discount 1), advantage Q - V, Adam
   1e-4 (actor) and 2e-4 (critic).
 * apnjax: the whole training loop (``apnjax.train.train``, paper and fast mode, rollout +
-  update; live agent-steps) if the trainer is installed, and its rollout alone (vmapped
+  update; live agent-steps; fast mode also with its default 256-unit critic), and its rollout
+  alone (vmapped
   ``env.step`` + actor forward with the row-lookup first layer + sampling, no update),
   labelled "rollout only".
 
@@ -26,6 +27,7 @@ extra (torch, gymnasium, stable-baselines3)::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.metadata
 import json
 import os
@@ -46,14 +48,10 @@ except ImportError as error:  # pragma: no cover - depends on the installed extr
 
 import apnjax
 from apnjax import agents
+from apnjax import config as train_config
 from apnjax import env as core
 from apnjax.gym import NavigationEnv
-
-try:
-    from apnjax import config as train_config
-    from apnjax import train as trainer
-except ImportError:  # pragma: no cover - an apnjax without its trainer: rollout rows only
-    trainer = None
+from apnjax.train import train
 
 ACTOR_HIDDEN = (250, 50)
 
@@ -289,13 +287,13 @@ def apnjax_train(cfg, seeds: int, repeats: int) -> dict:
     The first call compiles; the timed calls reuse the compiled chunk (same static config).
     """
     start = time.perf_counter()
-    jax.block_until_ready(trainer.train(cfg, seeds=seeds, progress=False).state)
+    jax.block_until_ready(train(cfg, seeds=seeds, progress=False).state)
     compile_s = time.perf_counter() - start
     best = None
     for repeat in range(repeats):
         start = time.perf_counter()
         state = jax.block_until_ready(
-            trainer.train(cfg, seeds=seeds, key=repeat + 1, progress=False).state
+            train(cfg, seeds=seeds, key=repeat + 1, progress=False).state
         )
         seconds = time.perf_counter() - start
         live, simulated = int(state.agent_steps.sum()), int(state.simulated_steps.sum())
@@ -307,23 +305,21 @@ def apnjax_train(cfg, seeds: int, repeats: int) -> dict:
 
 
 def apnjax_figures(name: str, args) -> list[tuple[str, dict]]:
-    """apnjax's rows of the table: the trainer (if installed), then rollout-only throughput."""
+    """apnjax's rows of the table: the trainer, then rollout-only throughput."""
     params = apnjax.preset(name).env
-    rows = []
-    if trainer is not None:
-        paper = train_config.paper(params, n_updates=args.paper_updates,
-                                   curve_every=args.paper_updates,
-                                   row_updates=args.paper_row_updates)
-        fast = train_config.fast(params, n_updates=args.fast_updates,
-                                 curve_every=args.fast_updates)
-        rows += [
-            (f"apnjax train, paper mode ({args.seeds} seeds, {args.paper_updates} updates, "
-             f"{args.paper_row_updates} rows)",
-             apnjax_train(paper, args.seeds, args.train_repeats)),
-            (f"apnjax train, fast mode ({args.seeds} seeds, {args.fast_updates} updates)",
-             apnjax_train(fast, args.seeds, args.train_repeats)),
-        ]
-    return rows + [
+    paper = train_config.paper(params, n_updates=args.paper_updates,
+                               curve_every=args.paper_updates,
+                               row_updates=args.paper_row_updates)
+    fast = train_config.fast(params, n_updates=args.fast_updates, curve_every=args.fast_updates,
+                             critic_hidden=None)
+    return [
+        (f"apnjax train, paper mode ({args.seeds} seeds, {args.paper_updates} updates, "
+         f"{args.paper_row_updates} rows)", apnjax_train(paper, args.seeds, args.train_repeats)),
+        (f"apnjax train, fast mode ({args.seeds} seeds, {args.fast_updates} updates)",
+         apnjax_train(fast, args.seeds, args.train_repeats)),
+        (f"apnjax train, fast mode, 256-unit critic ({args.seeds} seeds)",
+         apnjax_train(dataclasses.replace(fast, critic_hidden=256), args.seeds,
+                      args.train_repeats)),
         (f"apnjax rollout only, paper shape ({args.seeds} seeds x {args.episodes} episodes)",
          apnjax_rollout_paper(params, args.seeds, args.episodes, args.repeats)),
         (f"apnjax rollout only, fast shape ({args.seeds} seeds x {args.batch_envs} envs x "

@@ -206,12 +206,19 @@ def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
     env_params = cfg.env
     start_obs, start_state = environment.reset(key, env_params)
     step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
-    # n_envs x n_steps forward passes would outnumber the cells: evaluate the policy of every
-    # cell once (the parameters do not change during the rollout) and look it up.
-    log_policy = jax.nn.log_softmax(actor.apply(params, jnp.arange(env_params.n_cells)))
+    if cfg.n_envs * cfg.n_steps >= env_params.n_cells:
+        # More forward passes than cells: evaluate the policy of every cell once (the
+        # parameters do not change during the rollout) and look it up.
+        table = jax.nn.log_softmax(actor.apply(params, jnp.arange(env_params.n_cells)))
+
+        def log_policy(obs):
+            return table[obs]
+    else:
+        def log_policy(obs):
+            return jax.nn.log_softmax(actor.apply(params, obs))
 
     def one_step(pool, step_key):
-        action, log_prob = _sample_from(step_key, log_policy[pool.obs])
+        action, log_prob = _sample_from(step_key, log_policy(pool.obs))
         obs, state, reward, terminated, truncated, info = step(step_key, pool.state, action,
                                                                 env_params)
         done = terminated | truncated
