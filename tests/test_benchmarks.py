@@ -1,0 +1,40 @@
+"""The benchmark scripts still run against the current API (they are not imported elsewhere)."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(f"benchmark_{name}", BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_throughput_measures_a_short_run():
+    throughput = _script("throughput")
+    row = throughput.measure("fast", seeds=2, grid=53, critic="256", seconds=1.0)
+    assert row["live_steps_per_s"] > 0 and row["updates_per_s"] > 0
+    assert row["live_fraction"] == 1.0 and np.isfinite(row["compile_s"])
+    # The state of 2 seeds: the 256-unit critic and the 250-50 actor on 2,809 cells, with
+    # two Adam moments for each table (lazy rows), dominate it.
+    tables = 2 * 3 * 2809 * (256 + 250) * 4 / 2**20
+    assert tables < row["state_mb"] < 1.2 * tables
+
+
+def test_throughput_reports_a_state_too_large_to_run_without_running_it():
+    throughput = _script("throughput")
+    row = throughput.run_row("fast", seeds=20, grid=212, critic="paper", seconds=1.0)
+    assert row["skipped"].startswith("state 454")
+
+
+def test_peers_imports_against_the_current_api():
+    for name in ("torch", "stable_baselines3", "gymnasium"):
+        pytest.importorskip(name)
+    peers = _script("peers")
+    assert callable(peers.apnjax_train)
