@@ -23,6 +23,8 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from apnjax.sharding import is_key
+
 _FORMAT = "apnjax.TrainResult"
 _VERSION = 1
 
@@ -42,12 +44,8 @@ class _DeviceArray(np.ndarray):
     """
 
 
-def _is_key(x) -> bool:
-    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
-
-
 def _to_host(x):
-    if _is_key(x):
+    if is_key(x):
         return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
     return np.asarray(x).view(_DeviceArray) if isinstance(x, jax.Array) else x
 
@@ -113,7 +111,7 @@ def save(result, path) -> None:
 
     if not isinstance(result, TrainResult):
         raise TypeError(f"save expects an apnjax TrainResult, got {type(result).__name__}")
-    host = jax.tree.map(_to_host, result, is_leaf=_is_key)
+    host = jax.tree.map(_to_host, result, is_leaf=is_key)
     payload = {"format": _FORMAT, "version": _VERSION, "result": host}
 
     def write(temporary: str) -> None:

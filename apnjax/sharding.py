@@ -90,7 +90,8 @@ def per_device(fn, mesh: Mesh, keys, *replicated, seed_axis: int = 0):
                                                                               *replicated)
 
 
-def _is_key(x) -> bool:
+def is_key(x) -> bool:
+    """Whether ``x`` is a typed PRNG key array (moved between hosts as its raw data)."""
     return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
@@ -109,14 +110,14 @@ def distribute(tree, mesh: Mesh, seed_axis: int = 0):
     def place(x):
         if not isinstance(x, np.ndarray | jax.Array):
             return x
-        if _is_key(x):
+        if is_key(x):
             return jax.random.wrap_key_data(place(jax.random.key_data(x)),
                                             impl=jax.random.key_impl(x))
         host = np.asarray(x)
         sharding = NamedSharding(mesh, _spec(host, seed_axis))
         return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
 
-    return jax.tree.map(place, gather(tree), is_leaf=_is_key)
+    return jax.tree.map(place, gather(tree), is_leaf=is_key)
 
 
 def gather(tree):
@@ -133,12 +134,12 @@ def gather(tree):
     def local(x):
         if not isinstance(x, jax.Array) or x.is_fully_addressable:
             return x
-        if _is_key(x):
+        if is_key(x):
             return jax.random.wrap_key_data(local(jax.random.key_data(x)),
                                             impl=jax.random.key_impl(x))
         return jax.numpy.asarray(multihost_utils.process_allgather(x, tiled=True))
 
-    return jax.tree.map(local, tree, is_leaf=_is_key)
+    return jax.tree.map(local, tree, is_leaf=is_key)
 
 
-__all__ = ["SEED_AXIS", "constrain", "distribute", "gather", "per_device", "seed_mesh"]
+__all__ = ["SEED_AXIS", "constrain", "distribute", "gather", "is_key", "per_device", "seed_mesh"]
