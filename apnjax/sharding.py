@@ -49,10 +49,12 @@ def seed_mesh(seeds: int, devices: Sequence[jax.Device] | None = None) -> Mesh:
     return Mesh(np.asarray(devices[:used]), (SEED_AXIS,))
 
 
-def _spec(x, seed_axis: int) -> PartitionSpec:
-    if np.ndim(x) <= seed_axis:
-        return PartitionSpec()
+def _seed_spec(seed_axis: int) -> PartitionSpec:
     return PartitionSpec(*(None,) * seed_axis, SEED_AXIS)
+
+
+def _spec(x, seed_axis: int) -> PartitionSpec:
+    return PartitionSpec() if np.ndim(x) <= seed_axis else _seed_spec(seed_axis)
 
 
 def constrain(tree, mesh: Mesh, seed_axis: int = 0):
@@ -84,10 +86,9 @@ def per_device(fn, mesh: Mesh, keys, *replicated, seed_axis: int = 0):
     Returns:
         ``fn``'s outputs over all seeds, sharded along the seed axis.
     """
-    out_specs = PartitionSpec(*(None,) * seed_axis, SEED_AXIS)
-    in_specs = (PartitionSpec(SEED_AXIS),) + (PartitionSpec(),) * len(replicated)
-    return jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs)(keys,
-                                                                              *replicated)
+    in_specs = (_seed_spec(0),) + (PartitionSpec(),) * len(replicated)
+    return jax.shard_map(fn, mesh=mesh, in_specs=in_specs,
+                         out_specs=_seed_spec(seed_axis))(keys, *replicated)
 
 
 def is_key(x) -> bool:

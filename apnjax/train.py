@@ -292,12 +292,12 @@ def _run_sweep(runner: RunnerState, configs: tuple[TrainConfig, ...], n_updates:
     return sharding.constrain(outputs, mesh, seed_axis=1)
 
 
-def _seed_keys(seeds: int, key: int) -> Array:
-    if isinstance(seeds, bool) or not isinstance(seeds, numbers.Integral) or seeds < 1:
-        raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+def _seed_keys(seeds: int, key: int, devices):
+    """(the mesh of the seeds, their keys laid over it); ``seed_mesh`` checks ``seeds``."""
+    mesh = sharding.seed_mesh(seeds, devices)
     if isinstance(key, bool) or not isinstance(key, numbers.Integral):
         raise TypeError(f"key must be an integer seed, got {key!r}")
-    return jax.random.split(jax.random.key(key), seeds)
+    return mesh, sharding.distribute(jax.random.split(jax.random.key(key), seeds), mesh)
 
 
 def _chunks_to_run(cfg: TrainConfig, done: int, stop_after) -> int:
@@ -395,11 +395,10 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
     """
     started = time.perf_counter()
     cfg = as_config(config)
-    keys = _seed_keys(seeds, key)
+    mesh, keys = _seed_keys(seeds, key, devices)
     _chunks_to_run(cfg, 0, stop_after)  # checks stop_after before anything compiles
     _check_time_limit(time_limit)
-    mesh = sharding.seed_mesh(seeds, devices)
-    runner = _init_seeds(sharding.distribute(keys, mesh), cfg, mesh)
+    runner = _init_seeds(keys, cfg, mesh)
     run = functools.partial(_run_seeds, mesh=mesh)
     return TrainResult(cfg, *_drive(run, runner, cfg, cfg, None, stop_after, progress,
                                     started, time_limit))
@@ -468,8 +467,7 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=
     n_values = next(iter(lengths.values()))
     configs = tuple(replace(cfg, **{name: v[i] for name, v in values.items()})
                     for i in range(n_values))
-    mesh = sharding.seed_mesh(seeds, devices)
-    keys = sharding.distribute(_seed_keys(seeds, key), mesh)
+    mesh, keys = _seed_keys(seeds, key, devices)
     runner = _init_sweep(keys, configs, mesh)
     run = functools.partial(_run_sweep, mesh=mesh)
     runner, curves, greedy, seconds = _drive(run, runner, cfg, configs, None, None, progress,
