@@ -75,15 +75,17 @@ def _train(args: argparse.Namespace) -> int:
 def _optimal(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from apnjax import preset
+    from apnjax import figures, preset
     from apnjax.figures import optimal_reference
     from apnjax.io import atomic_write
 
     params = preset(args.preset).env
     reference = optimal_reference(params, hj_grids=tuple(args.grid))
-    certified = "certified" if reference.certified else "NOT certified"
+    status = "certified" if reference.certified else "NOT certified"
+    if reference.certified and not reference.converged:
+        status += f", not converged: graph {figures.convergence_text(reference)}"
     print(f"preset {args.preset}: T* = {reference.time:.6f} to the target ball of radius "
-          f"{float(params.target_radius):g} ({reference.method}, {certified})")
+          f"{float(params.target_radius):g} ({reference.method}, {status})")
     if reference.note:
         print(reference.note)
     if args.out:

@@ -36,7 +36,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from apnjax import _checks
+from apnjax import _checks, dynamics
 from apnjax.env import EnvParams
 from apnjax.fields import pytree_dataclass, static
 from apnjax.presets import TRAINING_MODES as MODES
@@ -44,8 +44,11 @@ from apnjax.presets import Preset
 
 ROW_UPDATES = ("dense", "lazy")
 
+# Environment leaves that ``replace`` (and so ``apnjax.sweep``) accepts by name.
+ENV_SWEEPABLE = ("reward_goal", "boundary_penalty_multiplier", "timeout_penalty_multiplier")
+
 # Config fields that are pytree leaves and so may be swept in one compiled program; "k" is the
-# field strength env.field.k.
+# field strength env.field.k; the environment's reward leaves are swept by their names.
 SWEEPABLE = (
     "actor_lr",
     "critic_lr",
@@ -54,7 +57,9 @@ SWEEPABLE = (
     "gae_lambda",
     "entropy_coef",
     "clip_eps",
+    "exploring_starts",
     "k",
+    *ENV_SWEEPABLE,
 )
 
 
@@ -75,6 +80,10 @@ class TrainConfig:
         gae_lambda: GAE lambda of fast mode, in [0, 1].
         entropy_coef: weight of the entropy bonus (>= 0; paper: 0).
         clip_eps: PPO clip range of fast mode (> 0).
+        exploring_starts: the fraction of training episodes that start at a point drawn
+            uniformly over the domain instead of ``env.start`` (in [0, 1]; paper: 0). A
+            departure from the paper that lets exploration find the target from nearby; the
+            greedy evaluation always starts at ``env.start``.
         mode: ``"paper"`` or ``"fast"`` (see the module docstring).
         n_updates: number of updates (network optimisation rounds) of the run.
         curve_every: updates between two points of the learning curves (and one greedy
@@ -104,6 +113,7 @@ class TrainConfig:
     gae_lambda: Any = 0.9
     entropy_coef: Any = 0.0
     clip_eps: Any = 0.2
+    exploring_starts: Any = 0.0
     mode: str = static(default="paper")
     n_updates: int = static(default=26_000)
     curve_every: int = static(default=100)
@@ -150,6 +160,7 @@ class TrainConfig:
         _in_range("discount", self.discount, 0.0, 1.0, open_low=True)
         _in_range("gae_lambda", self.gae_lambda, 0.0, 1.0)
         _in_range("entropy_coef", self.entropy_coef, 0.0, float("inf"))
+        _in_range("exploring_starts", self.exploring_starts, 0.0, 1.0)
 
     @property
     def critic_width(self) -> int:
@@ -237,11 +248,21 @@ def as_config(config) -> TrainConfig:
 
 
 def replace(config: TrainConfig, **changes) -> TrainConfig:
-    """``dataclasses.replace`` that also accepts ``k`` (the field strength ``env.field.k``)."""
+    """``dataclasses.replace`` that also takes ``k`` and the env's reward leaves by name.
+
+    ``k`` is the field strength ``env.field.k``; the reward leaves are ``ENV_SWEEPABLE``.
+    """
+    env_changes = {name: changes.pop(name) for name in ENV_SWEEPABLE if name in changes}
+    if env_changes:
+        config = dataclasses.replace(config, env=dataclasses.replace(config.env, **env_changes))
     if "k" in changes:
         k = changes.pop("k")
         if not hasattr(config.env.field, "k"):
             raise ValueError(f"the field {type(config.env.field).__name__} has no strength k")
         field = dataclasses.replace(config.env.field, k=k)
-        changes["env"] = dataclasses.replace(config.env, field=field)
+        # Substeps chosen for the old strength are re-chosen for the new (largest) one.
+        automatic = config.env.substeps == dynamics.resolving_substeps(
+            config.env.field, config.env.dt, config.env.v0)
+        resolved = {"substeps": None} if automatic else {}
+        changes["env"] = dataclasses.replace(config.env, field=field, **resolved)
     return dataclasses.replace(config, **changes)

@@ -7,6 +7,7 @@ particle; ``vmap`` them for many.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import jax
@@ -17,6 +18,13 @@ from apnjax.fields import Field
 Array = jax.Array
 
 INTEGRATORS = ("rk4", "euler")
+
+# The longest RK4 substep through a gridded field moves the particle this many node spacings
+# at the field's top speed (v0 + max |f|). Measured on the four GRF presets against flights
+# 64x finer (benchmarks/integration_accuracy.py): errors stay at float32 rounding up to about
+# 4 spacings and blow up beyond 6-8 (the bilinear force is stiff inside a cell); 3 leaves a
+# factor of two to the blow-up.
+NODES_PER_SUBSTEP = 3.0
 
 
 def heading(psi: Array) -> Array:
@@ -39,18 +47,49 @@ def velocity(field: Field, r: Array, direction: Array, v0) -> Array:
     return v0 * direction + field(r)
 
 
-def euler_step(field: Field, r: Array, direction: Array, v0, h) -> Array:
-    """One explicit Euler step of length ``h`` at constant heading."""
-    return r + h * velocity(field, r, direction, v0)
+def euler_step(field: Field, r: Array, direction: Array, v0, h, k1=None) -> Array:
+    """One explicit Euler step of length ``h`` at constant heading.
+
+    ``k1``, the velocity at ``r``, may be passed when the caller already has it.
+    """
+    k1 = velocity(field, r, direction, v0) if k1 is None else k1
+    return r + h * k1
 
 
-def rk4_step(field: Field, r: Array, direction: Array, v0, h) -> Array:
-    """One classical fourth-order Runge-Kutta step of length ``h`` at constant heading."""
-    k1 = velocity(field, r, direction, v0)
+def rk4_step(field: Field, r: Array, direction: Array, v0, h, k1=None) -> Array:
+    """One classical fourth-order Runge-Kutta step of length ``h`` at constant heading.
+
+    ``k1``, the velocity at ``r``, may be passed when the caller already has it (a chain of
+    substeps reuses the end velocity of one as the start of the next).
+    """
+    k1 = velocity(field, r, direction, v0) if k1 is None else k1
     k2 = velocity(field, r + 0.5 * h * k1, direction, v0)
     k3 = velocity(field, r + 0.5 * h * k2, direction, v0)
     k4 = velocity(field, r + h * k3, direction, v0)
     return r + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def resolving_substeps(field: Field, dt, v0, nodes_per_substep=NODES_PER_SUBSTEP) -> int:
+    """The number of substeps of a step ``dt`` that resolves ``field``.
+
+    A gridded field is resolved when one substep moves the particle at most
+    ``nodes_per_substep`` node spacings at the fastest speed the field allows, v0 + max |f|.
+    Analytic fields (and callables, whose scale is unknown) need one substep.
+
+    Args:
+        field: the external field.
+        dt: the step's duration (concrete, > 0).
+        v0: self-propulsion speed (concrete).
+        nodes_per_substep: the longest move of one substep, in node spacings.
+
+    Returns:
+        An integer >= 1.
+    """
+    scale = field.resolution()
+    if scale is None:
+        return 1
+    longest = nodes_per_substep * scale.spacing / (float(v0) + scale.max_speed)
+    return max(1, math.ceil(float(dt) / longest - 1e-9))
 
 
 def integrator(name: str) -> Callable:

@@ -5,7 +5,8 @@ dr/dt = v0 n(psi) + f(r), and the agent sees only the index of the grid cell tha
 Each step the agent picks one of ``n_headings`` headings psi = 2 pi m / n_headings, keeps it
 for a time ``dt`` and receives ``reward_step``; reaching the target ball adds ``reward_goal``
 and leaving the domain adds the boundary penalty ``boundary_penalty_multiplier * max_steps *
-reward_step``. An episode ends at the target (termination), outside the domain
+reward_step`` (running out of steps adds ``timeout_penalty_multiplier`` times the same, 0 by
+default). An episode ends at the target (termination), outside the domain
 (termination) or after ``max_steps`` steps (truncation).
 
 Arrival is detected inside a step, also when the path crosses the ball between two sub-steps,
@@ -18,6 +19,8 @@ caller's choice (``rollout`` masks it).
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from typing import Any, NamedTuple
 
 import jax
@@ -25,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apnjax import _checks, dynamics
-from apnjax.fields import Field, pytree_dataclass, static
+from apnjax.fields import Field, GridField, pytree_dataclass, static
 
 Array = jax.Array
 
@@ -50,11 +53,20 @@ class EnvParams:
         reward_goal: reward R_G added on reaching the target (paper: 10, 20 for GRF alpha 4).
         boundary_penalty_multiplier: the penalty for leaving the domain is this times
             max_steps * reward_step (paper: 1, and 2 for GRF alpha 4).
+        timeout_penalty_multiplier: the penalty for running out of steps (truncation) is
+            this times max_steps * reward_step (default 0: no penalty). The paper counts the
+            step limit among its "exiting conditions" but states a penalty only for the
+            boundary; 1 charges a time-out like leaving the domain.
         resolution: (nx, ny) grid cells of the observation (each >= 2).
         n_headings: number of headings the agent chooses from (>= 2; paper: 60).
         max_steps: steps before truncation (>= 1).
         integrator: ``"rk4"`` (default) or ``"euler"``.
-        substeps: integrator steps per environment step (>= 1).
+        substeps: integrator steps per environment step (>= 1), or None (default) to choose
+            them from the field: as many as ``apnjax.dynamics.resolving_substeps`` says
+            resolve it (one for analytic fields; for gridded fields, one substep moves at
+            most ``dynamics.NODES_PER_SUBSTEP`` node spacings at the top speed). Fewer than
+            that on a gridded field warn: the flight then is another system's
+            (``integration_error`` measures how far off).
         charge_partial_step: if true, the step that reaches the target costs reward_step times
             the fraction of it actually used, so the return measures the continuous travel
             time; the paper charges the whole step (false).
@@ -70,11 +82,12 @@ class EnvParams:
     reward_step: Any = -0.1
     reward_goal: Any = 10.0
     boundary_penalty_multiplier: Any = 1.0
+    timeout_penalty_multiplier: Any = 0.0
     resolution: tuple[int, int] = static(default=(53, 53))
     n_headings: int = static(default=60)
     max_steps: int = static(default=200)
     integrator: str = static(default="rk4")
-    substeps: int = static(default=1)
+    substeps: int | None = static(default=None)
     charge_partial_step: bool = static(default=False)
 
     def __post_init__(self):
@@ -84,12 +97,15 @@ class EnvParams:
         _checks.integer_at_least("resolution[1] (ny)", self.resolution[1], 2)
         _checks.integer_at_least("n_headings", self.n_headings, 2)
         _checks.integer_at_least("max_steps", self.max_steps, 1)
+        if self.substeps is None:
+            object.__setattr__(self, "substeps", self._resolving_substeps(required=True))
         _checks.integer_at_least("substeps", self.substeps, 1)
         _checks.one_of("integrator", self.integrator, dynamics.INTEGRATORS)
         _checks.positive("dt", self.dt)
         _checks.positive("v0", self.v0)
         _checks.positive("target_radius", self.target_radius)
-        for name in ("reward_step", "reward_goal", "boundary_penalty_multiplier"):
+        for name in ("reward_step", "reward_goal", "boundary_penalty_multiplier",
+                     "timeout_penalty_multiplier"):
             _checks.finite(name, getattr(self, name))
         domain = [_checks.concrete(v) for v in self.domain] if len(self.domain) == 4 else None
         if domain is None:
@@ -114,6 +130,40 @@ class EnvParams:
                         f"around {tuple(target)}): it must lie outside"
                     )
 
+        resolving = self._resolving_substeps(required=False)
+        if resolving is not None and self.substeps < resolving and self.integrator == "rk4":
+            warnings.warn(
+                f"substeps={self.substeps} does not resolve this field: it needs {resolving} "
+                f"(one substep may move {self._moves_per_substep():.1f} node spacings; beyond "
+                f"about 6 the flight diverges from the true path by O(1) over 200 steps). Use "
+                "substeps=None to choose them automatically, or measure the error with "
+                "apnjax.env.integration_error(params).",
+                UnresolvedFieldWarning,
+                stacklevel=3,
+            )
+
+    def _resolving_substeps(self, required: bool) -> int | None:
+        """``dynamics.resolving_substeps`` of this field and step (None if not concrete)."""
+        dt, v0 = _checks.concrete(self.dt), _checks.concrete(self.v0)
+        concrete = dt is not None and v0 is not None and (
+            self.field.resolution() is not None or _is_smooth(self.field)
+        )
+        if not concrete:
+            if required:
+                raise ValueError(
+                    "substeps=None (automatic) needs a concrete field, dt and v0; inside a "
+                    "traced function give substeps explicitly"
+                )
+            return None
+        _checks.positive("dt", dt)
+        _checks.positive("v0", v0)
+        return dynamics.resolving_substeps(self.field, np.max(dt), np.min(v0))
+
+    def _moves_per_substep(self) -> float:
+        scale = self.field.resolution()
+        speed = float(np.min(_checks.concrete(self.v0))) + scale.max_speed
+        return float(np.max(_checks.concrete(self.dt))) / self.substeps * speed / scale.spacing
+
     @property
     def n_cells(self) -> int:
         """The number of observation cells nx * ny."""
@@ -124,11 +174,25 @@ class EnvParams:
         """The reward added on leaving the domain: multiplier * max_steps * reward_step."""
         return self.boundary_penalty_multiplier * self.max_steps * self.reward_step
 
+    @property
+    def timeout_penalty(self):
+        """The reward added on running out of steps: multiplier * max_steps * reward_step."""
+        return self.timeout_penalty_multiplier * self.max_steps * self.reward_step
+
     def cell_size(self) -> Array:
         """The (width, height) of one observation cell."""
         x_min, x_max, y_min, y_max = self.domain
         nx, ny = self.resolution
         return jnp.array([(x_max - x_min) / nx, (y_max - y_min) / ny])
+
+
+class UnresolvedFieldWarning(UserWarning):
+    """Raised when an environment integrates a gridded field in steps too long for it."""
+
+
+def _is_smooth(field: Field) -> bool:
+    """Whether ``field`` is analytic (no grid) and its substeps need no concrete values."""
+    return not isinstance(field, GridField)
 
 
 class EnvState(NamedTuple):
@@ -201,6 +265,17 @@ def _outside(position: Array, params: EnvParams) -> Array:
     return (x < x_min) | (x > x_max) | (y < y_min) | (y > y_max)
 
 
+def _exit_point(inside: Array, outside: Array, params: EnvParams) -> Array:
+    """Where the chord from a point inside the domain to one outside crosses its boundary."""
+    lower = jnp.array([params.domain[0], params.domain[2]])
+    upper = jnp.array([params.domain[1], params.domain[3]])
+    chord = outside - inside
+    safe = jnp.where(chord == 0, 1.0, chord)
+    bound = jnp.where(chord > 0, upper, lower)
+    fractions = jnp.where(chord == 0, jnp.inf, (bound - inside) / safe)
+    return inside + jnp.clip(jnp.min(fractions), 0.0, 1.0) * chord
+
+
 def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     """Moves the particle for one step at the heading of ``action``.
 
@@ -224,26 +299,27 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     refine = params.integrator == "rk4"
 
     def substep(carry, index):
-        position, arrived, left, fraction = carry
+        position, velocity, arrived, left, fraction = carry
         done = arrived | left
-        next_position = advance(params.field, position, direction, params.v0, h)
-        velocities = None
-        if refine:
-            velocities = (
-                dynamics.velocity(params.field, position, direction, params.v0),
-                dynamics.velocity(params.field, next_position, direction, params.v0),
-            )
+        next_position = advance(params.field, position, direction, params.v0, h, velocity)
+        # The end velocity serves twice: for the in-step arrival and as the next k1.
+        next_velocity = dynamics.velocity(params.field, next_position, direction, params.v0)
+        velocities = (velocity, next_velocity) if refine else None
         hit, hit_fraction, entry = dynamics.first_entry(
             position, next_position, target, params.target_radius, velocities, h
         )
         hit = hit & ~done
         exits = ~done & ~hit & _outside(next_position, params)
+        # Where the path leaves, it ends on the boundary (not wherever the substep overshot).
+        next_position = jnp.where(exits, _exit_point(position, next_position, params),
+                                  next_position)
         position = jnp.where(done, position, jnp.where(hit, entry, next_position))
         fraction = jnp.where(hit, (index + hit_fraction) / params.substeps, fraction)
-        return (position, arrived | hit, left | exits, fraction), None
+        return (position, next_velocity, arrived | hit, left | exits, fraction), None
 
-    initial = (state.position, jnp.bool_(False), jnp.bool_(False), jnp.float32(1.0))
-    (position, arrived, left, fraction), _ = jax.lax.scan(
+    velocity = dynamics.velocity(params.field, state.position, direction, params.v0)
+    initial = (state.position, velocity, jnp.bool_(False), jnp.bool_(False), jnp.float32(1.0))
+    (position, _, arrived, left, fraction), _ = jax.lax.scan(
         substep, initial, jnp.arange(params.substeps)
     )
     used = jnp.where(arrived, fraction, 1.0)
@@ -251,13 +327,14 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
         position=position, step=state.step + 1, time=state.time + used * params.dt
     )
     step_cost = params.reward_step * (used if params.charge_partial_step else 1.0)
+    terminated = arrived | left
+    truncated = ~terminated & (next_state.step >= params.max_steps)
     reward = (
         step_cost
         + jnp.where(arrived, params.reward_goal, 0.0)
         + jnp.where(left, params.boundary_penalty, 0.0)
+        + jnp.where(truncated, params.timeout_penalty, 0.0)
     )
-    terminated = arrived | left
-    truncated = ~terminated & (next_state.step >= params.max_steps)
     info = {
         "arrived": arrived,
         "left_domain": left,
@@ -291,6 +368,54 @@ class Trajectory(NamedTuple):
     time: Array
     total_reward: Array
 
+    @property
+    def arrival_time(self) -> Array:
+        """The exact arrival time where the episode reached the target, inf elsewhere."""
+        return jnp.where(self.arrived, self.time, jnp.inf)
+
+
+def _episode(key: Array, params: EnvParams, choose, inputs, limit) -> Trajectory:
+    """The masked episode scan shared by ``rollout`` and ``replay``.
+
+    ``choose(policy_key, obs, input)`` gives each step's action; steps after the end, or
+    beyond ``limit``, are held and recorded as dead.
+    """
+    obs, state = reset(key, params)
+
+    def one_step(carry, scanned):
+        obs, state, done, arrived, left = carry
+        step_key, given, index = scanned
+        policy_key, env_key = jax.random.split(step_key)
+        action = choose(policy_key, obs, given)
+        next_obs, next_state, reward, terminated, _, info = step(env_key, state, action, params)
+        live = ~done & (index < limit)
+        state = jax.tree.map(lambda new, old: jnp.where(live, new, old), next_state, state)
+        obs = jnp.where(live, next_obs, obs)
+        arrived = arrived | (live & info["arrived"])
+        left = left | (live & info["left_domain"])
+        record = (state.position, jnp.where(live, action, 0), jnp.where(live, reward, 0.0), live)
+        return (obs, state, done | (live & terminated) | ~live, arrived, left), record
+
+    keys = jax.random.split(key, params.max_steps)
+    initial = (obs, state, jnp.bool_(False), jnp.bool_(False), jnp.bool_(False))
+    scanned = (keys, inputs, jnp.arange(params.max_steps))
+    (_, state, _, arrived, left), (positions, actions, rewards, live) = jax.lax.scan(
+        one_step, initial, scanned
+    )
+    start = jnp.asarray(params.start, dtype=jnp.float32)[None]
+    positions = jnp.concatenate([start, positions])
+    return Trajectory(
+        positions=positions,
+        actions=actions,
+        rewards=rewards,
+        live=live,
+        length=state.step,
+        arrived=arrived,
+        left_domain=left,
+        time=state.time,
+        total_reward=rewards.sum(),
+    )
+
 
 def rollout(key: Array, params: EnvParams, policy) -> Trajectory:
     """Runs one episode with ``policy(key, obs) -> action`` for up to ``max_steps`` steps.
@@ -306,36 +431,92 @@ def rollout(key: Array, params: EnvParams, policy) -> Trajectory:
     Returns:
         A ``Trajectory``.
     """
-    obs, state = reset(key, params)
+    def choose(policy_key, obs, _):
+        return policy(policy_key, obs)
 
-    def one_step(carry, step_key):
-        obs, state, done, arrived, left = carry
-        policy_key, env_key = jax.random.split(step_key)
-        action = policy(policy_key, obs)
-        next_obs, next_state, reward, terminated, _, info = step(env_key, state, action, params)
-        live = ~done
-        state = jax.tree.map(lambda new, old: jnp.where(live, new, old), next_state, state)
-        obs = jnp.where(live, next_obs, obs)
-        arrived = arrived | (live & info["arrived"])
-        left = left | (live & info["left_domain"])
-        record = (state.position, jnp.where(live, action, 0), jnp.where(live, reward, 0.0), live)
-        return (obs, state, done | terminated, arrived, left), record
+    no_inputs = jnp.zeros(params.max_steps, jnp.int32)
+    return _episode(key, params, choose, no_inputs, params.max_steps)
 
-    keys = jax.random.split(key, params.max_steps)
-    initial = (obs, state, jnp.bool_(False), jnp.bool_(False), jnp.bool_(False))
-    (_, state, _, arrived, left), (positions, actions, rewards, live) = jax.lax.scan(
-        one_step, initial, keys
-    )
-    start = jnp.asarray(params.start, dtype=jnp.float32)[None]
-    positions = jnp.concatenate([start, positions])
-    return Trajectory(
-        positions=positions,
-        actions=actions,
-        rewards=rewards,
-        live=live,
-        length=state.step,
-        arrived=arrived,
-        left_domain=left,
-        time=state.time,
-        total_reward=rewards.sum(),
+
+def replay(params: EnvParams, actions: Array, length=None, key: Array | None = None):
+    """Flies a given action sequence from the start (open loop), e.g. a learned path again.
+
+    Args:
+        params: the environment (e.g. one with more ``substeps`` than the path was made in).
+        actions: (max_steps,) integer actions; shorter sequences are padded with zeros.
+        length: how many of them to take (default all); the episode is truncated after
+            that many steps if it has not ended, so a path that arrived in training but not
+            here ends without arriving.
+        key: PRNG key for the environment steps (default ``jax.random.key(0)``).
+
+    Returns:
+        A ``Trajectory``.
+    """
+    actions = jnp.asarray(actions, jnp.int32)
+    if actions.ndim != 1 or actions.shape[0] > params.max_steps:
+        raise ValueError(
+            f"actions must be a 1-D sequence of at most max_steps = {params.max_steps} "
+            f"actions, got shape {actions.shape}"
+        )
+    actions = jnp.pad(actions, (0, params.max_steps - actions.shape[0]))
+    limit = params.max_steps if length is None else length
+    key = jax.random.key(0) if key is None else key
+    return _episode(key, params, lambda _, __, given: given, actions, limit)
+
+
+class IntegrationError(NamedTuple):
+    """How far an environment's flights are from the same actions flown much more finely.
+
+    Attributes:
+        end_distance: (sequences,) distance between the end points of the two flights.
+        arrival_error: (sequences,) relative difference of the arrival times where both
+            flights arrive (nan elsewhere).
+        outcome_agrees: (sequences,) whether both flights end the same way (arrive, leave,
+            or run out of steps) after the same number of steps.
+        substeps: the environment's substeps; ``reference_substeps`` the fine flight's.
+        reference_substeps: substeps of the reference flight.
+    """
+
+    end_distance: np.ndarray
+    arrival_error: np.ndarray
+    outcome_agrees: np.ndarray
+    substeps: int
+    reference_substeps: int
+
+
+def integration_error(params: EnvParams, sequences: int = 8, refinement: int = 64,
+                      seed: int = 0) -> IntegrationError:
+    """Flies random action sequences with ``params`` and ``refinement`` times finer.
+
+    The sequences hold each heading for a random number of steps and turn by a few headings
+    at a time, so that they wander across the field rather than jitter on the spot.
+
+    Args:
+        params: the environment to check.
+        sequences: number of random sequences of ``max_steps`` actions.
+        refinement: the reference flight takes this many times more substeps.
+        seed: seed of the sequences.
+
+    Returns:
+        An ``IntegrationError``.
+    """
+    _checks.integer_at_least("sequences", sequences, 1)
+    _checks.integer_at_least("refinement", refinement, 2)
+    rng = np.random.default_rng(seed)
+    turns = rng.integers(-2, 3, size=(sequences, params.max_steps))
+    start_heading = rng.integers(0, params.n_headings, size=(sequences, 1))
+    actions = jnp.asarray((start_heading + np.cumsum(turns, axis=1)) % params.n_headings)
+    fine = dataclasses.replace(params, substeps=params.substeps * refinement)
+    flights = [jax.jit(jax.vmap(lambda a, p=p: replay(p, a)))(actions) for p in (params, fine)]
+    coarse, reference = jax.tree.map(np.asarray, flights)
+    end = lambda t: t.positions[np.arange(sequences), t.length]  # noqa: E731
+    both = coarse.arrived & reference.arrived
+    arrival_error = np.where(both, np.abs(coarse.time - reference.time)
+                             / np.where(both, reference.time, 1.0), np.nan)
+    agrees = ((coarse.arrived == reference.arrived) & (coarse.left_domain == reference.left_domain)
+              & (coarse.length == reference.length))
+    return IntegrationError(
+        end_distance=np.linalg.norm(end(coarse) - end(reference), axis=-1),
+        arrival_error=arrival_error, outcome_agrees=agrees, substeps=params.substeps,
+        reference_substeps=fine.substeps,
     )

@@ -5,17 +5,25 @@ The greedy policy takes the most probable heading in every cell. It is determini
 rollout in the environment (with its exact in-step arrival time) measures it; it lags the
 stochastic policy that was trained, which is why learning curves report it separately. The
 comparison with a reference is ``apnjax.optimal.optimality_gap``, applied to every seed.
+
+A time counts only if a path truly flown in the true field achieves it: ``evaluate`` flies
+every greedy action sequence again, open loop, with ``refinement`` times more integrator
+substeps than the environment takes (``refly``), and judges the re-flown path. An
+environment that resolves its field (the default ``substeps=None``) gives the same arrival to
+about 1e-4; one that does not shows it here as re-flown paths that miss the target.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from apnjax import _checks
+from apnjax import env as environment
 from apnjax.agents import cells, networks
 from apnjax.config import TrainConfig, as_config
 from apnjax.env import Trajectory
@@ -35,11 +43,16 @@ class Evaluation(NamedTuple):
         left_domain: whether it left the domain.
         path: (max_steps + 1, 2) positions after 0, 1, ... steps, held at the last one.
         trajectory: the full ``apnjax.env.Trajectory`` of the rollout.
-        relative_time_gap: (T - T*) / T* against the reference (inf if the path does not
-            arrive; nan without a reference).
-        mean_distance: mean distance of the path to the reference path, over its arc length
-            (nan without a reference).
-        max_distance: the largest distance of the path to the reference path (nan without).
+        reflown_reached: whether the same actions, flown again with ``refinement`` times
+            more substeps, reach the target within the same number of steps.
+        reflown_time: the re-flown arrival time (inf if it does not arrive).
+        reflown: the re-flown ``Trajectory``.
+        relative_time_gap: (T - T*) / T* of the re-flown time against the reference (inf if
+            the re-flown path does not arrive; nan without a reference).
+        mean_distance: mean distance of the re-flown path to the reference path, over its
+            arc length (nan without a reference).
+        max_distance: the largest distance of the re-flown path to the reference path (nan
+            without).
     """
 
     reached: Array
@@ -48,6 +61,9 @@ class Evaluation(NamedTuple):
     left_domain: Array
     path: Array
     trajectory: Trajectory
+    reflown_reached: Array
+    reflown_time: Array
+    reflown: Trajectory
     relative_time_gap: np.ndarray
     mean_distance: np.ndarray
     max_distance: np.ndarray
@@ -65,6 +81,33 @@ def _greedy(params, cfg: TrainConfig, batch_ndim: int) -> Trajectory:
     return one(params)
 
 
+@functools.partial(jax.jit, static_argnames="batch_ndim")
+def _refly(trajectories: Trajectory, env_params, batch_ndim: int) -> Trajectory:
+    def one(trajectory):
+        return environment.replay(env_params, trajectory.actions, trajectory.length)
+
+    for _ in range(batch_ndim):
+        one = jax.vmap(one)
+    return one(trajectories)
+
+
+def refly(trajectories: Trajectory, env_params, refinement: int = 16) -> Trajectory:
+    """Flies the actions of (a batch of) trajectories again, ``refinement`` times finer.
+
+    Args:
+        trajectories: ``apnjax.env.Trajectory`` with any leading batch axes.
+        env_params: the environment they were flown in.
+        refinement: the re-flight takes this many times the environment's substeps (>= 1).
+
+    Returns:
+        The re-flown trajectories: the same actions, open loop, for the same number of
+        steps (a path that arrived but does not arrive again ends truncated).
+    """
+    _checks.integer_at_least("refinement", refinement, 1)
+    fine = dataclasses.replace(env_params, substeps=env_params.substeps * refinement)
+    return _refly(trajectories, fine, batch_ndim=np.ndim(trajectories.length))
+
+
 def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
     """``optimality_gap`` of every trajectory of a batch: (gap, mean, max distance) arrays."""
     batch_shape = np.shape(trajectories.length)
@@ -80,7 +123,7 @@ def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
                  for name in ("relative_time_gap", "mean_distance", "max_distance"))
 
 
-def evaluate(result_or_params, config=None, reference=None) -> Evaluation:
+def evaluate(result_or_params, config=None, reference=None, refinement: int = 16) -> Evaluation:
     """Rolls out the greedy policy of a training result or of actor parameters.
 
     Args:
@@ -92,6 +135,8 @@ def evaluate(result_or_params, config=None, reference=None) -> Evaluation:
         reference: optional optimum to compare with, in any form
             ``apnjax.optimal.optimality_gap`` accepts: a result with ``.time`` and ``.path``
             (``apnjax.optimal.exact`` or ``hj``) or a pair ``(time, path)``.
+        refinement: the greedy action sequences are flown again with this many times the
+            environment's substeps; the gap is measured on the re-flown paths.
 
     Returns:
         An ``Evaluation`` with the parameters' leading axes.
@@ -107,13 +152,14 @@ def evaluate(result_or_params, config=None, reference=None) -> Evaluation:
     else:
         params, cfg = result_or_params, as_config(config)
     trajectories = _greedy(params, cfg, batch_ndim=networks.table(params).ndim - 2)
-    gap, mean_distance, max_distance = _compare(trajectories, reference)
+    reflown = refly(trajectories, cfg.env, refinement)
+    gap, mean_distance, max_distance = _compare(reflown, reference)
     return Evaluation(
-        reached=trajectories.arrived,
-        arrival_time=jnp.where(trajectories.arrived, trajectories.time, jnp.inf),
+        reached=trajectories.arrived, arrival_time=trajectories.arrival_time,
         steps=trajectories.length, left_domain=trajectories.left_domain,
-        path=trajectories.positions, trajectory=trajectories, relative_time_gap=gap,
-        mean_distance=mean_distance, max_distance=max_distance,
+        path=trajectories.positions, trajectory=trajectories,
+        reflown_reached=reflown.arrived, reflown_time=reflown.arrival_time, reflown=reflown,
+        relative_time_gap=gap, mean_distance=mean_distance, max_distance=max_distance,
     )
 
 

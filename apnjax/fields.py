@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +55,28 @@ class Field:
 
     def __call__(self, r: Array) -> Array:
         raise NotImplementedError
+
+    def resolution(self) -> Resolution | None:
+        """The scale on which the field varies, for choosing integration steps.
+
+        Returns:
+            A ``Resolution`` for fields known on a grid; None for analytic fields, which are
+            smooth on every scale (and for user callables, whose scale is unknown).
+        """
+        return None
+
+
+class Resolution(NamedTuple):
+    """The scales of a gridded field that an integrator must resolve.
+
+    Attributes:
+        spacing: the smallest node spacing.
+        max_speed: the largest |f| over the nodes, the factor k included (bilinear
+            interpolation never exceeds it).
+    """
+
+    spacing: float
+    max_speed: float
 
 
 def _components(fx: Array, fy: Array) -> Array:
@@ -140,6 +162,16 @@ class GridField(Field):
     def shape(self) -> tuple[int, int]:
         """The number of nodes (nx, ny)."""
         return tuple(np.shape(self.values)[1:])
+
+    def resolution(self) -> Resolution | None:
+        """The node spacing and the largest |f| on the nodes (None if values are traced)."""
+        values, spacing, k = (_checks.concrete(v) for v in (self.values, self.spacing, self.k))
+        if values is None or spacing is None or k is None:
+            return None
+        magnitude = np.hypot(values[0].astype(np.float64), values[1].astype(np.float64))
+        return Resolution(
+            spacing=float(np.min(spacing)), max_speed=float(np.max(np.abs(k)) * magnitude.max())
+        )
 
     def node_coordinates(self) -> tuple[Array, Array]:
         """Returns the 1-D node coordinates (x of shape (nx,), y of shape (ny,))."""

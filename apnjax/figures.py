@@ -39,14 +39,10 @@ from apnjax.agents import cells
 from apnjax.baselines import planners, qlearning
 from apnjax.env import EnvParams
 from apnjax.io import atomic_write
-from apnjax.optimal import exact, hj
+from apnjax.optimal import certified, exact
 from apnjax.presets import PRESETS, preset
 
 RESULT_FILE = "result.pkl"
-# hj_reachability's first-order scheme on gridded (GRF) fields: WENO5 creates spurious
-# reachable islands on fields that are rough at the node scale (see apnjax.optimal.hj).
-ROUGH_FIELD_ACCURACY = "low"
-SMOOTH_FIELD_ACCURACY = "very_high"
 DEFAULT_HJ_GRIDS = (201,)
 # SI Fig. D.1: the planners' linear flows, and the Q-learning shear flow.
 PLANNER_STRENGTHS = (0.35, 0.5)
@@ -126,14 +122,17 @@ class Reference(NamedTuple):
     """The optimum a learned path is judged against.
 
     Attributes:
-        method: ``"exact"`` (Zermelo, linear and shear flows) or ``"hj"``.
-        time: the reference time T*: exact; for HJ the grid time at the finest grid, or the
-            certificate's flown time where that is shorter (a flown path is a real one).
-        path: (n, 2) the optimal path (HJ: the flown certificate path; may stop short).
-        certified: exact, or the HJ certificate path reached the target ball.
-        flown_time: HJ: the certificate's time at the finest grid (inf: it missed); exact: nan.
-        grids: HJ: ((grid, T_grid, flown), ...) per grid, coarsest first; exact: ().
+        method: ``"exact"`` (Zermelo, linear and shear flows) or ``"certified"`` (the best
+            flown path of several methods, ``apnjax.optimal.certified``).
+        time: the reference time T*: exact, or the certified path's flown time (a real
+            trajectory's time, so an upper bound on the optimum).
+        path: (n, 2) the optimal path (certified: the flown path).
+        certified: exact, or a certified flight that arrives.
+        flown_time: certified: the flown time (inf: no method's flight arrived); exact: nan.
+        grids: certified: ((lattice spacing, flown time), ...) of the graph method, coarsest
+            first; exact: ().
         note: how the reference was obtained and how far to trust it.
+        converged: exact, or two independent methods' flights agree within 0.5%.
     """
 
     method: str
@@ -143,50 +142,44 @@ class Reference(NamedTuple):
     flown_time: float
     grids: tuple
     note: str
+    converged: bool = True
 
 
 def _has_closed_form(field) -> bool:
     return isinstance(field, (fields.LinearFlow, fields.ShearFlow)) and np.ndim(field.k) == 0
 
 
-def _hj_reference(env: EnvParams, grids: Sequence[int], prefix: str = "") -> Reference:
-    accuracy = (ROUGH_FIELD_ACCURACY if isinstance(env.field, fields.GridField)
-                else SMOOTH_FIELD_ACCURACY)
-    solutions = [
-        (grid, hj(env.field, env.domain, env.start, env.target, radius=float(env.target_radius),
-                  grid=grid, v0=float(env.v0), accuracy=accuracy))
-        for grid in grids
-    ]
-    finest = solutions[-1][1]
-    table = tuple((g, s.time, s.flown_time) for g, s in solutions)
-    times = ", ".join(f"{t:.4f} ({g}^2)" for g, t, _ in table)
-    note = f"{prefix}HJ ({accuracy} scheme): T = {times}"
-    if len(table) > 1 and math.isfinite(table[-2][1]) and math.isfinite(finest.time):
-        note += f"; last refinement changed T by {100 * (finest.time / table[-2][1] - 1):+.1f}%"
-    certified = math.isfinite(finest.flown_time)
-    if certified:
-        note += f"; certificate: the flown path arrives in {finest.flown_time:.4f}"
-        time = min(finest.time, finest.flown_time)
-    elif finest.reachable:
-        note += ("; certificate FAILED: the flown feedback path misses the target ball, so T "
-                 "is not certified")
-        time = finest.time
-    else:
-        note += "; the front never reached the start"
-        time = math.inf
-    return Reference("hj", time, finest.path, certified, finest.flown_time, table, note)
+def convergence_text(reference: Reference) -> str:
+    """The graph method's flown times per lattice spacing, e.g. "10.143, 9.935, 9.824"."""
+    return ", ".join(f"{time:.3f}" for _, time in reference.grids)
+
+
+def _certified_reference(env: EnvParams, hj_grid: int, prefix: str = "") -> Reference:
+    solution = certified(env.field, env.domain, env.start, env.target,
+                         radius=float(env.target_radius), v0=float(env.v0), hj_grid=hj_grid)
+    methods = "; ".join(f"{name} {claimed:.4f} / {flown:.4f}"
+                        for name, (claimed, flown) in solution.methods.items())
+    note = f"{prefix}certified by flight: {solution.time:.4f} ({solution.method or 'none'})"
+    note += f"; claimed / flown per method: {methods}"
+    if solution.convergence:
+        spacings = ", ".join(f"{time:.4f} (h = {h:g})" for h, time in solution.convergence)
+        note += f"; graph by lattice spacing: {spacings}"
+    note += "; " + "; ".join(solution.notes)
+    return Reference("certified", solution.time, solution.path, solution.reachable,
+                     solution.time, solution.convergence, note, solution.converged)
 
 
 def optimal_reference(env: EnvParams, *, hj_grids: Sequence[int] = DEFAULT_HJ_GRIDS) -> Reference:
     """The optimum for an environment's start and target ball.
 
-    Linear and shear flows use ``apnjax.optimal.exact``; other fields (and a shear case where
-    ``exact`` reports that its scan missed every extremal) use ``apnjax.optimal.hj`` on each
-    grid of ``hj_grids``, the finest last, with its flown certificate.
+    Linear and shear flows use ``apnjax.optimal.exact``; every other field (and a shear case
+    where ``exact`` reports that its scan missed every extremal) uses
+    ``apnjax.optimal.certified``, the fastest flown path of a lattice graph, a path
+    transcription and HJ (on the finest grid of ``hj_grids``).
 
     Args:
         env: the environment (its field, domain, start, target, target radius and v0).
-        hj_grids: HJ nodes per side, coarsest first; two or more give a convergence note.
+        hj_grids: HJ nodes per side; the finest (last) is used by ``certified``.
 
     Returns:
         A ``Reference``.
@@ -201,10 +194,10 @@ def optimal_reference(env: EnvParams, *, hj_grids: Sequence[int] = DEFAULT_HJ_GR
             solution = exact(env.field, env.start, env.target, v0=float(env.v0),
                              radius=float(env.target_radius))
         except RuntimeError as error:
-            return _hj_reference(env, hj_grids, prefix=f"exact failed ({error}); ")
+            return _certified_reference(env, hj_grids[-1], prefix=f"exact failed ({error}); ")
         return Reference("exact", solution.time, solution.path, solution.reachable, math.nan,
                          (), "exact (Zermelo extremals)")
-    return _hj_reference(env, hj_grids)
+    return _certified_reference(env, hj_grids[-1])
 
 
 # ----------------------------------------------------------------------------- results
@@ -284,7 +277,9 @@ def _draw_optimal(ax, reference: Reference) -> None:
         return
     label = f"optimal ({reference.method}), $T^*$ = {reference.time:.3f}"
     if not reference.certified:
-        label = f"HJ (uncertified), T = {reference.time:.3f}"
+        label = f"uncertified, T = {reference.time:.3f}"
+    elif not reference.converged:
+        label += " (not converged)"
     ax.plot(reference.path[:, 0], reference.path[:, 1], label=label, **_OPTIMAL_STYLE)
 
 

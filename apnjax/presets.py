@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import numpy as np
+
 from apnjax import _checks, fields
 from apnjax.env import EnvParams
 
@@ -139,4 +141,17 @@ def preset(name: str, mode: str = "paper") -> Preset:
         resolution=row.resolution,
         max_steps=row.max_steps,
     )
-    return Preset(name, env, row.training_episodes, row.description, mode)
+    return Preset(name, env, row.training_episodes, row.description + _field_facts(env), mode)
+
+
+def _field_facts(env: EnvParams) -> str:
+    """What a gridded field's strength means for the swimmer, measured on its nodes."""
+    if not isinstance(env.field, fields.GridField):
+        return ""
+    values = np.asarray(env.field.values, dtype=np.float64) * float(env.field.k)
+    ratio = np.hypot(values[0], values[1]) / float(env.v0)
+    return (
+        f" Measured on the nodes: |f| / v0 has median {np.median(ratio):.2f} and maximum "
+        f"{ratio.max():.2f} (|f| > v0 on {100 * np.mean(ratio > 1):.0f}% of them); "
+        f"{env.substeps} RK4 substeps per step resolve it."
+    )

@@ -10,11 +10,14 @@ and write every figure and the table the paper never printed (learned versus opt
 Every file is written to a temporary file beside its destination and moved into place with
 ``os.replace``, so an interrupted run leaves either the old file or the new one.
 
-The learned time of a seed is the exact arrival time of its final greedy path in the
-environment (``TrainResult.arrival_time``); the table gives the median, minimum and maximum
-over the seeds that arrive and how many do, and the gap (median - T*) / T*. The optimum is
-exact (``apnjax.optimal.exact``) for the linear and shear flows and the Hamilton-Jacobi
-solution with its flown certificate for the GRF presets (``apnjax.figures.optimal_reference``).
+The learned time of a seed is the arrival time of its final greedy action sequence flown
+again with 16x finer integration (``apnjax.evaluate``'s re-flight: a time counts only if a
+truly flown path achieves it); the table gives the median, minimum and maximum over the seeds
+whose re-flown path arrives and how many do, and the gap (median - T*) / T*. The optimum is
+exact (``apnjax.optimal.exact``) for the linear and shear flows and the certified flown
+optimum (``apnjax.optimal.certified``) for the GRF presets, marked "not converged" with the
+graph method's sequence over lattice spacings where its methods disagree
+(``apnjax.figures.optimal_reference``).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import numpy as np
 from apnjax import _checks, config, figures
 from apnjax.baselines import planners
 from apnjax.env import EnvParams
+from apnjax.evaluate import refly
 from apnjax.io import atomic_write
 from apnjax.presets import PRESETS, TRAINING_MODES, preset
 from apnjax.train import train
@@ -53,7 +57,7 @@ class Settings:
         mode: training mode of missing presets, ``"paper"`` or ``"fast"``.
         seeds: seeds trained per preset.
         n_updates: updates per training run; None: the mode's own length (paper: Table B.1).
-        hj_grids: HJ nodes per side for the GRF optima, coarsest first (convergence note).
+        hj_grids: HJ nodes per side; the last is the grid of the certified optimum's HJ method.
         qlearning_steps: environment steps of each Q-learning run of Fig. D.1.
         qlearning_seeds: Q-learning runs of Fig. D.1.
     """
@@ -80,9 +84,9 @@ class Settings:
 
 # The paper's A2C for the paper's training lengths (hours per preset on a CPU; meant for an
 # accelerator), HJ on 201^2 and 401^2 nodes, Q-learning as the SI.
-FULL = Settings("paper", 20, None, (201, 401), 4_000_000, 5)
+FULL = Settings("paper", 20, None, (201,), 4_000_000, 5)
 # Minutes on two CPU cores: fast mode (PPO), 3 seeds, 400 updates, HJ on 101^2 and 201^2.
-QUICK = Settings("fast", 3, 400, (101, 201), 1_000_000, 5)
+QUICK = Settings("fast", 3, 400, (201,), 1_000_000, 5)
 
 
 class Row(NamedTuple):
@@ -91,15 +95,15 @@ class Row(NamedTuple):
     Attributes:
         preset: the preset's name.
         seeds: seeds trained.
-        reached: seeds whose final greedy path arrives.
+        reached: seeds whose final greedy path, re-flown 16x finer, arrives.
         learned_median: median arrival time over those seeds (nan if none arrives).
         learned_min: the fastest of them.
         learned_max: the slowest of them.
         optimum: the reference T* (see ``apnjax.figures.Reference``).
         gap: (learned_median - optimum) / optimum.
-        reference: ``"exact"`` or ``"hj"``.
-        certified: exact, or HJ with a flown certificate that arrives.
-        certificate_time: HJ: the flown certificate's time (inf: it missed); exact: nan.
+        reference: ``"exact"`` or ``"certified"``.
+        certified: exact, or a certified flight that arrives.
+        certificate_time: certified: the flown time (inf: no flight arrived); exact: nan.
         straight_line: the time along the straight segment to the target ball with the
             heading that keeps the particle on it (inf where no heading can).
         dijkstra: the time of Dijkstra's path on the preset's cells, flown in the true field.
@@ -108,7 +112,10 @@ class Row(NamedTuple):
         astar_planned: A*'s.
         reward: ``"whole steps"`` (the paper's: every step costs R_t in full) or ``"time
             used"`` (the arriving step costs the fraction of it used).
-        note: how the optimum was obtained (HJ: per-grid times and the certificate).
+        note: how the optimum was obtained (certified: every method's claimed and flown
+            time, the graph's convergence).
+        converged: exact, or two methods of the certified optimum agree within 0.5%.
+        convergence: the graph method's flown times over lattice spacings ("" for exact).
     """
 
     preset: str
@@ -129,6 +136,8 @@ class Row(NamedTuple):
     astar_planned: float
     reward: str
     note: str
+    converged: bool = True
+    convergence: str = ""
 
 
 class Reproduction(NamedTuple):
@@ -181,8 +190,12 @@ def straight_line_time(env: EnvParams, samples: int = _STRAIGHT_LINE_SAMPLES) ->
 
 
 def learned_times(result) -> tuple[int, float, float, float]:
-    """(seeds that arrive, median, min, max of their arrival times); nan without arrivals."""
-    times = np.asarray(result.arrival_time, dtype=np.float64)
+    """(seeds that arrive, median, min, max of their arrival times); nan without arrivals.
+
+    The times are those of the final greedy action sequences (``result.greedy``) flown again
+    16x more finely (``apnjax.evaluate.refly``), so that only truly flown arrivals count.
+    """
+    times = np.asarray(refly(result.greedy, result.config.env).arrival_time, dtype=np.float64)
     arrived = times[np.isfinite(times)]
     if arrived.size == 0:
         return 0, math.nan, math.nan, math.nan
@@ -205,6 +218,7 @@ def table_row(name: str, result, reference: figures.Reference) -> Row:
         dijkstra_planned=plans["dijkstra"].planned_time,
         astar_planned=plans["astar"].planned_time,
         reward="time used" if env.charge_partial_step else "whole steps", note=reference.note,
+        converged=reference.converged, convergence=figures.convergence_text(reference),
     )
 
 
@@ -231,6 +245,16 @@ def _time(value: float, unreachable: str = "does not arrive") -> str:
     return f"{value:.3f}" if math.isfinite(value) else unreachable
 
 
+def _optimum_mark(row: Row) -> str:
+    if not row.certified:
+        return " (uncertified)"
+    if row.reference == "exact":
+        return ""
+    if row.converged:
+        return " (certified)"
+    return f" (certified; not converged: graph {row.convergence})"
+
+
 def results_markdown(rows: Sequence[Row], settings: Settings | None = None) -> str:
     """The table as Markdown, with the notes on each optimum.
 
@@ -243,8 +267,8 @@ def results_markdown(rows: Sequence[Row], settings: Settings | None = None) -> s
         length = ("the paper's training lengths" if settings.n_updates is None
                   else f"{settings.n_updates} updates")
         lines += [f"Trained in {settings.mode} mode, {settings.seeds} seeds, {length}; GRF "
-                  f"optima from HJ on {' and '.join(f'{g}^2' for g in settings.hj_grids)} "
-                  "nodes.", ""]
+                  "optima certified by flight (lattice graph, path transcription, HJ on "
+                  f"{settings.hj_grids[-1]}^2 nodes).", ""]
     lines += [
         "| environment | seeds reaching | learned T: median [min, max] | optimum T* | gap | "
         "straight line | Dijkstra | A* |",
@@ -253,7 +277,7 @@ def results_markdown(rows: Sequence[Row], settings: Settings | None = None) -> s
     for row in rows:
         learned = "-" if row.reached == 0 else (
             f"{row.learned_median:.3f} [{row.learned_min:.3f}, {row.learned_max:.3f}]")
-        optimum = _time(row.optimum) + ("" if row.certified else " (uncertified)")
+        optimum = _time(row.optimum) + _optimum_mark(row)
         gap = "-" if math.isnan(row.gap) else f"{100 * row.gap:+.1f}%"
         planned = [f"{_time(flown)} ({_time(plan, 'none')})" for flown, plan in
                    ((row.dijkstra, row.dijkstra_planned), (row.astar, row.astar_planned))]
@@ -263,7 +287,8 @@ def results_markdown(rows: Sequence[Row], settings: Settings | None = None) -> s
         )
     lines += [
         "",
-        "Learned: exact arrival time of each seed's final greedy path in the environment. "
+        "Learned: arrival time of each seed's final greedy action sequence, flown again with "
+        "16x finer integration. "
         "Gap: (median - T*) / T*. Straight line: along the segment to the target ball with the "
         "heading that keeps the particle on it. Dijkstra / A*: 8 neighbours on the preset's "
         "cells with the SI's temporal cost, the time flown in the true field (the planner's "

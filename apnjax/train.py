@@ -135,7 +135,7 @@ class TrainResult(NamedTuple):
     @property
     def arrival_time(self) -> Array:
         """Each seed's exact greedy arrival time (inf where it does not arrive)."""
-        return jnp.where(self.greedy.arrived, self.greedy.time, jnp.inf)
+        return self.greedy.arrival_time
 
 
 def _paper_update_batch(key, runner: RunnerState, nets: cells.Networks, cfg: TrainConfig,
@@ -215,7 +215,7 @@ def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):
         success_rate=nan_if_none(total.arrivals / episodes),
         live_fraction=total.live_steps / total.simulated_steps,
         greedy_reached=greedy.arrived,
-        greedy_time=jnp.where(greedy.arrived, greedy.time, jnp.inf),
+        greedy_time=greedy.arrival_time,
     )
     return runner, point, greedy
 

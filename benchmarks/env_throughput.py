@@ -1,6 +1,6 @@
 """Environment throughput: agent-steps/s of the vmapped, jitted env.step on this machine.
 
-Runs a fixed number of steps of many agents under random headings for three presets (an
+Runs a fixed number of steps of many agents under random headings for four presets (an
 analytic flow, the shear flow and a gridded GRF force interpolated with map_coordinates),
 excluding compile time, and prints a table.
 
@@ -55,13 +55,16 @@ def main() -> None:
     parser.add_argument("--agents", type=int, default=1000)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--presets", nargs="+", default=["linear-I", "shear-II", "grf4-I",
+                                                             "grf2-I"])
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs")
     print(f"{args.agents} agents x {args.steps} steps, best of {args.repeats}")
-    print(f"{'preset':<10} {'field':<12} {'compile s':>10} {'agent-steps/s':>15}")
+    print(f"{'preset':<10} {'field':<12} {'substeps':>8} {'compile s':>10} {'agent-steps/s':>15}"
+          f" {'substeps/s':>14}")
     rows = []
-    for name in ("linear-I", "shear-II", "grf4-I"):
+    for name in args.presets:
         params = apnjax.preset(name).env
         run = make_run(params, args.agents, args.steps)
         start = time.perf_counter()
@@ -74,8 +77,11 @@ def main() -> None:
             best = min(best, time.perf_counter() - start)
         rate = args.agents * args.steps / best
         field = type(params.field).__name__
-        rows.append(dict(preset=name, field=field, compile_s=compile_s, steps_per_s=rate))
-        print(f"{name:<10} {field:<12} {compile_s:>10.2f} {rate:>15,.0f}")
+        substeps = getattr(params, "substeps", 1)
+        rows.append(dict(preset=name, field=field, substeps=substeps, compile_s=compile_s,
+                         steps_per_s=rate, substeps_per_s=rate * substeps))
+        print(f"{name:<10} {field:<12} {substeps:>8} {compile_s:>10.2f} {rate:>15,.0f}"
+              f" {rate * substeps:>14,.0f}")
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(dict(jax=jax.__version__, cpus=os.cpu_count(), rows=rows), handle, indent=1)

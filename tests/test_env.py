@@ -114,7 +114,8 @@ def test_leaving_the_domain_terminates_with_penalty():
     _, state, reward, terminated, truncated, info = run_constant(params, 30, 50)  # heading -x
     assert bool(terminated) and bool(info["left_domain"]) and not bool(info["arrived"])
     assert not bool(truncated)
-    assert float(state.position[0]) < -1.0
+    # The episode ends where the path crosses the boundary, not where the step overshot it.
+    assert float(state.position[0]) == pytest.approx(-1.0, abs=1e-6)
     assert float(reward) == pytest.approx(-0.1 + 2.0 * 50 * -0.1)
     assert float(info["arrival_time"]) == np.inf
 
@@ -220,3 +221,20 @@ def test_rollout_masks_after_the_end():
     np.testing.assert_allclose(trajectory.positions[0], params.start)
     eager = env.rollout(jax.random.key(0), params, policy)
     np.testing.assert_allclose(eager.positions, trajectory.positions, atol=1e-6)
+
+
+def test_a_timeout_penalty_is_charged_exactly_once_at_truncation():
+    params = make_params(max_steps=6, timeout_penalty_multiplier=1.5, target=(2.0, 2.0))
+    trajectory = env.rollout(jax.random.key(0), params, lambda key, obs: jnp.int32(15))  # +y
+    assert not bool(trajectory.arrived) and not bool(trajectory.left_domain)
+    rewards = np.asarray(trajectory.rewards)
+    np.testing.assert_allclose(rewards[:-1], -0.1)
+    assert rewards[-1] == pytest.approx(-0.1 + 1.5 * 6 * -0.1)
+    # No penalty by default, and none on termination.
+    default = env.rollout(jax.random.key(0), make_params(max_steps=6, target=(2.0, 2.0)),
+                          lambda key, obs: jnp.int32(15))
+    np.testing.assert_allclose(np.asarray(default.rewards), -0.1)
+    leaving = make_params(max_steps=50, timeout_penalty_multiplier=1.5, target=(2.0, 2.0))
+    _, _, reward, terminated, truncated, _ = run_constant(leaving, 30, 50)
+    assert bool(terminated) and not bool(truncated)
+    assert float(reward) == pytest.approx(-0.1 + 50 * -0.1)

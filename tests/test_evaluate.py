@@ -100,3 +100,38 @@ def test_summarize_finds_the_first_point_that_meets_the_goal():
     assert strict.goal_update is None
     text = evaluation.format_summary(summary)
     assert "3/4" in text and "gap +1.92%" in text and "update 30" in text
+
+
+def test_the_gap_is_measured_on_the_reflown_path():
+    result = evaluation.evaluate(_policy_heading(1), CFG,
+                                 reference=(OPTIMAL_TIME, np.stack([START, ENTRY])))
+    assert bool(result.reflown_reached)
+    assert float(result.reflown_time) == pytest.approx(float(result.arrival_time), rel=1e-5)
+    assert result.reflown.positions.shape == result.path.shape
+
+
+def test_refly_with_the_same_substeps_repeats_the_flight_exactly():
+    flights = evaluation.evaluate(_policy_heading(1), CFG).trajectory
+    again = evaluation.refly(flights, CFG.env, refinement=1)
+    np.testing.assert_array_equal(again.positions, flights.positions)
+    np.testing.assert_array_equal(again.arrival_time, flights.arrival_time)
+
+
+def test_refly_exposes_a_flight_that_does_not_resolve_its_field():
+    import dataclasses
+    import warnings
+
+    import apnjax
+    from apnjax import env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", env.UnresolvedFieldWarning)
+        coarse = dataclasses.replace(apnjax.preset("grf4-I").env, substeps=1)
+    flight = env.rollout(jax.random.key(0), coarse, lambda key, obs: jnp.int32(7))
+    fine = evaluation.refly(flight, coarse, refinement=16)
+    end = lambda t: np.asarray(t.positions)[int(t.length)]  # noqa: E731
+    assert np.linalg.norm(end(fine) - end(flight)) > 0.1
+    resolved = env.rollout(jax.random.key(0), apnjax.preset("grf4-I").env,
+                           lambda key, obs: jnp.int32(7))
+    again = evaluation.refly(resolved, apnjax.preset("grf4-I").env, refinement=4)
+    assert np.linalg.norm(end(again) - end(resolved)) < 1e-3

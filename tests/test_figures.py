@@ -138,7 +138,7 @@ def test_policy_and_value_maps_are_the_networks_on_every_cell(runs):
 def test_fig3e_draws_both_grf_presets_over_the_potential_with_the_given_reference(more_runs):
     runs = more_runs
     path = np.array([[2.0, 2.0], [5.0, 4.0], [8.0, 7.9]])
-    given = figures.Reference("hj", 9.5, path, True, 9.5, ((21, 9.6, 9.5),), "given")
+    given = figures.Reference("certified", 9.5, path, True, 9.5, ((0.04, 9.6),), "given")
     references = {"grf2-I": given, "grf2-II": given._replace(path=path[::-1])}
     figure = figures.fig3e(runs, references=references)
     axes = _main_axes(figure)
@@ -230,24 +230,21 @@ def test_fig_d1_planner_paths_and_qlearning_seed_paths():
     plt.close(figure)
 
 
-def test_optimal_reference_exact_for_flows_and_hj_with_notes_for_grids():
+def test_optimal_reference_exact_for_flows_and_certified_for_other_fields():
     linear = preset("linear-I").env
     reference = figures.optimal_reference(linear)
     assert reference.method == "exact" and reference.certified
     assert reference.time == pytest.approx(
         optimal.exact(linear.field, linear.start, linear.target, radius=0.1).time)
-    # A smooth potential field goes to HJ: two grids give a convergence note.
-    potential = dataclasses.replace(
-        linear, field=fields.from_callable(jnp.zeros_like))
-    reference = figures.optimal_reference(potential, hj_grids=(21, 31))
-    assert reference.method == "hj"
-    assert [g for g, _, _ in reference.grids] == [21, 31]
-    assert "21^2" in reference.note and "31^2" in reference.note
+    # A field without a closed form goes to the certified (flown) optimum of several methods.
+    still = dataclasses.replace(linear, field=fields.from_callable(jnp.zeros_like))
+    reference = figures.optimal_reference(still, hj_grids=(21, 31))
+    assert reference.method == "certified" and reference.certified and reference.converged
+    assert reference.time == reference.flown_time
+    assert len(reference.grids) >= 2 and "graph by lattice spacing" in reference.note
     # Without a field the optimum is the straight line to the ball at v0.
     straight = math.dist(linear.start, linear.target) - float(linear.target_radius)
-    assert reference.time == pytest.approx(straight, rel=0.02)
-    if reference.certified:
-        assert reference.time <= min(reference.grids[-1][1], reference.flown_time)
+    assert straight <= reference.time <= straight * 1.001
 
 
 def test_write_figure_writes_png_and_pdf_atomically(tmp_path):

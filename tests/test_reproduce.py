@@ -15,6 +15,7 @@ from test_figures import TINY, tiny_result  # noqa: E402
 
 from apnjax import PRESETS, fields, figures, optimal, preset  # noqa: E402
 from apnjax.baselines import planners  # noqa: E402
+from apnjax.evaluate import refly  # noqa: E402
 from apnjax.reproduce import Row, reproduce, straight_line_time  # noqa: E402
 
 
@@ -50,7 +51,8 @@ def test_table_gaps_come_from_the_saved_results_and_the_exact_optimum(tmp_path):
     for row in rows:
         result = figures.load_result(runs_dir, row["preset"])
         env_params = result.config.env
-        times = np.asarray(result.arrival_time, dtype=np.float64)
+        times = np.asarray(refly(result.greedy, env_params).arrival_time, dtype=np.float64)
+        np.testing.assert_allclose(times, result.arrival_time, rtol=1e-5)  # resolved: agree
         arrived = times[np.isfinite(times)]
         assert int(row["reached"]) == arrived.size >= 1
         assert float(row["learned_median"]) == pytest.approx(np.median(arrived))
@@ -105,10 +107,13 @@ def test_reproduce_all_eight_presets_from_scratch(tmp_path):
     for row in rows:
         result = figures.load_result(out.runs_dir, row["preset"])
         assert int(row["seeds"]) == TINY.seeds
-        times = np.asarray(result.arrival_time, dtype=np.float64)
+        times = np.asarray(refly(result.greedy, result.config.env).arrival_time)
         assert int(row["reached"]) == int(np.isfinite(times).sum())
         if row["preset"].startswith("grf"):
-            assert row["reference"] == "hj" and row["note"].startswith("HJ (low scheme)")
+            assert row["reference"] == "certified" and row["certified"] == "True"
+            assert row["note"].startswith("certified by flight")
+            # A learned time below the certified optimum would be a defect of the simulation.
+            assert np.all(times[np.isfinite(times)] >= float(row["optimum"]) * 0.995)
         elif row["preset"].startswith("linear"):
             assert row["reference"] == "exact"
         if int(row["reached"]):

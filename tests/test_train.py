@@ -459,3 +459,40 @@ def test_the_default_command_trains_and_prints_the_headline_figures(capsys, tmp_
     assert "greedy paths reaching the target:" in out and "optimum 4.9405" in out
     assert "live agent-steps/s" in out and "saved to" in out
     assert any(path.is_file() for path in tmp_path.rglob("*"))
+
+
+def test_exploring_starts_draw_uniform_starts_outside_the_target():
+    keys = jax.random.split(jax.random.key(0), 4000)
+    for fraction in (0.0, 0.5, 1.0):
+        cfg = _fast(exploring_starts=fraction)
+        obs, states = jax.vmap(rollouts.episode_start, in_axes=(0, None))(keys, cfg)
+        positions = np.asarray(states.position)
+        moved = np.any(positions != np.asarray(SMALL.start, np.float32), axis=1)
+        assert moved.mean() == pytest.approx(fraction * (1 - np.pi * 0.15**2 / 1.3**2),
+                                             abs=0.03)
+        assert np.all(np.linalg.norm(positions - np.asarray(SMALL.target), axis=1) > 0.15)
+        assert np.all((positions >= 0.0) & (positions <= 1.3))
+        np.testing.assert_array_equal(obs, jax.vmap(env.cell_index, in_axes=(0, None))(
+            states.position, SMALL))
+        np.testing.assert_array_equal(states.step, 0)
+
+
+@pytest.mark.parametrize("make", [_fast, _paper])
+def test_exploring_starts_train_and_evaluate_from_the_start(make):
+    result = training.train(make(exploring_starts=1.0), seeds=2, progress=False)
+    np.testing.assert_allclose(np.asarray(result.greedy.positions)[:, 0], [SMALL.start] * 2)
+    assert np.all(np.asarray(result.curves.episodes) > 0)
+
+
+def test_exploring_starts_must_be_a_fraction():
+    with pytest.raises(ValueError, match=r"exploring_starts must lie in \[0, 1\]"):
+        _fast(exploring_starts=1.5)
+
+
+def test_reward_leaves_of_the_environment_are_replaced_and_swept_by_name():
+    cfg = config.replace(_paper(), timeout_penalty_multiplier=1.0, discount=0.9)
+    assert float(cfg.env.timeout_penalty_multiplier) == 1.0 and float(cfg.discount) == 0.9
+    assert "timeout_penalty_multiplier" in config.SWEEPABLE
+    swept = training.sweep(_paper(n_updates=2, curve_every=2), seeds=1, progress=False,
+                           timeout_penalty_multiplier=[0.0, 1.0])
+    assert [float(r.config.env.timeout_penalty_multiplier) for r in swept] == [0.0, 1.0]

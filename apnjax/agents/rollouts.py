@@ -8,7 +8,6 @@ takes GAE. Either way the samples end up summed per cell in a ``cells.CellBatch`
 
 from __future__ import annotations
 
-import functools
 from typing import TYPE_CHECKING, NamedTuple
 
 import jax
@@ -22,6 +21,36 @@ if TYPE_CHECKING:  # agents sit above the config layer: they only read its field
     from apnjax.config import TrainConfig
 
 Array = jax.Array
+
+
+def episode_start(key: Array, cfg: TrainConfig) -> tuple[Array, environment.EnvState]:
+    """Where a training episode starts: the environment's start, or with probability
+    ``cfg.exploring_starts`` a point drawn uniformly over the domain (outside the target).
+
+    Exploring starts (Sutton & Barto) let episodes begin where the target is easy to find,
+    so values spread back from it; they are a departure from the paper, which always starts
+    at ``env.start``. Evaluation (the greedy paths) always starts at ``env.start``.
+
+    Returns:
+        (obs, state) of the new episode.
+    """
+    env_params = cfg.env
+    obs, state = environment.reset(key, env_params)
+    choice_key, point_key = jax.random.split(jax.random.fold_in(key, 1))
+    lower = jnp.array([env_params.domain[0], env_params.domain[2]])
+    upper = jnp.array([env_params.domain[1], env_params.domain[3]])
+    point = lower + jax.random.uniform(point_key, (2,)) * (upper - lower)
+    target = jnp.asarray(env_params.target, dtype=jnp.float32)
+    outside_target = jnp.linalg.norm(point - target) > env_params.target_radius
+    explore = (jax.random.uniform(choice_key) < cfg.exploring_starts) & outside_target
+    position = jnp.where(explore, point, state.position)
+    obs = jnp.where(explore, environment.cell_index(position, env_params), obs)
+    return obs, state._replace(position=position)
+
+
+def _episode_starts(key: Array, cfg: TrainConfig, count: int):
+    """``count`` independent ``episode_start`` draws."""
+    return jax.vmap(episode_start, in_axes=(0, None))(jax.random.split(key, count), cfg)
 
 
 def _sample_from(key: Array, log_probs: Array) -> tuple[Array, Array]:
@@ -66,8 +95,7 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
     """
     env_params = cfg.env
     episodes, slots, max_steps = cfg.episodes_per_update, cfg.paper_slots, env_params.max_steps
-    start_obs, start_state = environment.reset(key, env_params)
-    broadcast = functools.partial(jax.tree.map, lambda x: jnp.broadcast_to(x, (slots, *x.shape)))
+    first_obs, first_state = _episode_starts(jax.random.fold_in(key, 2), cfg, slots)
     step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
 
     def keep_going(carry):
@@ -88,10 +116,11 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
         following = carry["started"] + rank
         episode = jnp.where(done, jnp.where(following < episodes, following, -1), episode)
         restart = done | ~active
+        start_obs, start_state = _episode_starts(jax.random.fold_in(key, 2), cfg, slots)
         return dict(
             key=key,
             state=jax.tree.map(lambda s, n: jnp.where(_rows(restart, n), s, n),
-                               broadcast(start_state), state),
+                               start_state, state),
             obs=jnp.where(restart, start_obs, obs),
             episode=episode,
             t=jnp.where(restart, 0, t + 1),
@@ -106,7 +135,7 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
         )
 
     carry = dict(
-        key=key, state=broadcast(start_state), obs=jnp.full(slots, start_obs),
+        key=key, state=first_state, obs=first_obs,
         episode=jnp.arange(slots), t=jnp.zeros(slots, jnp.int32),
         started=jnp.int32(slots), finished=jnp.int32(0),
         cells=jnp.zeros((episodes, max_steps), jnp.int32),
@@ -165,11 +194,9 @@ class EnvPool(NamedTuple):
 
 
 def new_pool(key: Array, cfg: TrainConfig) -> EnvPool:
-    """``n_envs`` episodes at the start."""
-    obs, state = environment.reset(key, cfg.env)
-    n = cfg.n_envs
-    return EnvPool(jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), state),
-                   jnp.full(n, obs), jnp.zeros(n))
+    """``n_envs`` new episodes (see ``episode_start``)."""
+    obs, state = _episode_starts(key, cfg, cfg.n_envs)
+    return EnvPool(state, obs, jnp.zeros(cfg.n_envs))
 
 
 class Transitions(NamedTuple):
@@ -204,7 +231,6 @@ def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
         (the pool after the last step, the ``Transitions``).
     """
     env_params = cfg.env
-    start_obs, start_state = environment.reset(key, env_params)
     step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
     if cfg.n_envs * cfg.n_steps >= env_params.n_cells:
         # More forward passes than cells: evaluate the policy of every cell once (the
@@ -226,6 +252,8 @@ def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
         record = Transitions(pool.obs, action, log_prob, reward, done,
                               jnp.where(done, episode_return, 0.0),
                               jnp.where(done, state.step, 0), done & info["arrived"])
+        start_obs, start_state = _episode_starts(jax.random.fold_in(step_key, 1), cfg,
+                                                 cfg.n_envs)
         state = jax.tree.map(lambda s, n: jnp.where(_rows(done, n), s, n), start_state, state)
         pool = EnvPool(state, jnp.where(done, start_obs, obs),
                        jnp.where(done, 0.0, episode_return))
@@ -263,5 +291,5 @@ def fast_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, cri
                            targets, trans.log_probs, cfg.env.n_headings)
 
 
-__all__ = ["EnvPool", "Episodes", "Transitions", "fast_batch", "fast_rollout", "new_pool",
-           "paper_batch", "paper_rollout"]
+__all__ = ["EnvPool", "Episodes", "Transitions", "episode_start", "fast_batch", "fast_rollout",
+           "new_pool", "paper_batch", "paper_rollout"]

@@ -1,18 +1,21 @@
 """Optimal references: exact Zermelo solutions, a Hamilton-Jacobi ground truth for any field,
-and the optimality gap of a path.
+a certified (flown) optimum from several methods, and the optimality gap of a path.
 
 ``hj`` needs the ``hj-reachability`` package, imported only when ``hj`` runs.
 """
 
+from apnjax.optimal.certified import CertifiedSolution, certified
 from apnjax.optimal.gap import OptimalityGap, optimality_gap
 from apnjax.optimal.hj import ACCURACIES, HJSolution, hj
 from apnjax.optimal.zermelo import ExactSolution, exact
 
 __all__ = [
     "ACCURACIES",
+    "CertifiedSolution",
     "ExactSolution",
     "HJSolution",
     "OptimalityGap",
+    "certified",
     "exact",
     "hj",
     "optimality_gap",
