@@ -21,9 +21,10 @@ INTEGRATORS = ("rk4", "euler")
 
 # The longest RK4 substep through a gridded field moves the particle this many node spacings
 # at the field's top speed (v0 + max |f|). Measured on the four GRF presets against flights
-# 64x finer (benchmarks/integration_accuracy.py): errors stay at float32 rounding up to about
-# 4 spacings and blow up beyond 6-8 (the bilinear force is stiff inside a cell); 3 leaves a
-# factor of two to the blow-up.
+# of 2048 substeps a step (benchmarks/integration_accuracy.py, BENCHMARKS.md): 200 random
+# steps end within 4e-4 of the reference up to 4.1 spacings a substep, and 0.26 away at 5.4
+# (grf2-I) to 3 at 37 (one substep of grf4-I): the bilinear force is stiff inside a cell.
+# 3 keeps a margin of 1.4 to the first failure.
 NODES_PER_SUBSTEP = 3.0
 
 

@@ -38,3 +38,16 @@ def test_peers_imports_against_the_current_api():
         pytest.importorskip(name)
     peers = _script("peers")
     assert callable(peers.apnjax_train)
+
+
+def test_integration_accuracy_measures_the_cost_of_a_step():
+    import apnjax
+
+    accuracy = _script("integration_accuracy")
+    assert accuracy._step_cost(apnjax.preset("linear-I").env, agents=8) > 0
+    assert 1 in accuracy.SUBSTEPS and accuracy.REFERENCE_SUBSTEPS >= 64
+
+
+def test_certified_benchmark_imports_against_the_current_api():
+    certified = _script("certified")
+    assert set(certified.GRF) | set(certified.ANALYTIC) == set(__import__("apnjax").PRESETS)
