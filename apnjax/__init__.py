@@ -5,10 +5,12 @@ from apnjax.config import TrainConfig
 from apnjax.evaluate import evaluate
 from apnjax.io import load, save
 from apnjax.presets import PRESETS, Preset, preset
+from apnjax.refinement import refine
 from apnjax.train import make_train, resume, sweep, train
 
 __all__ = [
     "PRESETS", "Preset", "TrainConfig", "baselines", "config", "dynamics", "env", "evaluate",
-    "fields", "load", "make_train", "optimal", "preset", "resume", "save", "sweep", "train",
+    "fields", "load", "make_train", "optimal", "preset", "refine", "resume", "save", "sweep",
+    "train",
 ]
 __version__ = "0.1.0"

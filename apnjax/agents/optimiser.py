@@ -73,7 +73,11 @@ def _adam_apply(params, grads, adam, learning_rate):
 
 def init_network(module, key: Array, cfg: TrainConfig) -> NetworkState:
     """Initial variables of ``module`` and the Adam state that ``cfg.row_updates`` needs."""
-    params = module.init(key, jnp.zeros((), jnp.int32))
+    return network_state(module.init(key, jnp.zeros((), jnp.int32)), cfg)
+
+
+def network_state(params, cfg: TrainConfig) -> NetworkState:
+    """``params`` with a fresh Adam state (zero moments) of the layout ``cfg`` uses."""
     if cfg.row_updates == "dense":
         return NetworkState(params, _ADAM.init(params), None)
     kernel = networks.table(params)
@@ -174,4 +178,4 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
     return both(shared_step, states, shared, scales, rates)
 
 
-__all__ = ["NetworkState", "init_network", "optimise"]
+__all__ = ["NetworkState", "init_network", "network_state", "optimise"]

@@ -1,0 +1,119 @@
+"""Coarse-to-fine training: continue a run on a finer discretisation from its policy.
+
+The paper's claim is that the gap left by a learned path comes from the discretisation and
+shrinks as it is refined. Training at half the step from scratch finds the target later
+(episodes twice as long, four times the cells); ``refine`` instead starts the finer agent from
+the coarser one. Both networks begin with a row-lookup table (one row per cell, see
+``apnjax.agents.networks``), so prolongation is exact and simple: every fine cell starts with
+the row of the coarse cell that holds it, and the fine networks compute at first exactly the
+coarse policy and values. The remaining weights are copied; the Adam moments start afresh.
+
+    coarse = apnjax.train(config.fast(env), seeds=20)
+    fine = apnjax.refine(coarse, factor=2)       # half the step, half the cell width
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apnjax import _checks, sharding
+from apnjax import train as training
+from apnjax.agents import networks, optimiser
+from apnjax.config import TrainConfig
+from apnjax.env import EnvParams, cell_centers, cell_index
+
+
+def refined_env(env: EnvParams, factor: int = 2) -> EnvParams:
+    """``env`` with the step, the cell width and the target radius divided by ``factor``.
+
+    The domain stays, so every fine cell lies in exactly one coarse cell; the episode limit
+    grows by ``factor`` (the same time limit) and the substeps are chosen afresh.
+
+    Raises:
+        ValueError, TypeError: ``factor`` is not an integer >= 2.
+    """
+    _checks.integer_at_least("factor", factor, 2)
+    nx, ny = env.resolution
+    return dataclasses.replace(
+        env, dt=env.dt / factor, target_radius=env.target_radius / factor,
+        resolution=(nx * factor, ny * factor), max_steps=env.max_steps * factor, substeps=None,
+    )
+
+
+def parent_cells(coarse: EnvParams, fine: EnvParams) -> np.ndarray:
+    """For every cell of ``fine`` (in observation order), the ``coarse`` cell that holds it."""
+    return np.asarray(cell_index(cell_centers(fine), coarse))
+
+
+def prolong(variables, parents) -> dict:
+    """Network variables for the fine cells: table row c of the result is row parents[c].
+
+    Works on variables with leading batch axes (seeds) too: the table's cell axis is the
+    second to last.
+    """
+    kernel = jnp.take(networks.table(variables), jnp.asarray(parents), axis=-2)
+    return networks.with_table(variables, kernel)
+
+
+def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool):
+    if cfg.critic_hidden is None:
+        raise ValueError(
+            "refine needs a critic of fixed width (critic_hidden); the paper's critic is as wide "
+            "as the grid has cells, so its weights do not carry over to a finer grid"
+        )
+    changes = dict(env=refined_env(cfg.env, factor))
+    if n_updates is not None:
+        _checks.integer_at_least("n_updates", n_updates, 1)
+        changes.update(n_updates=n_updates, curve_every=math.gcd(n_updates, cfg.curve_every))
+    if same_horizon:
+        # The same horizon in time: gamma per step of dt / factor is gamma^(1 / factor).
+        changes.update(discount=cfg.discount ** (1.0 / factor),
+                       gae_lambda=cfg.gae_lambda ** (1.0 / factor))
+    return dataclasses.replace(cfg, **changes)
+
+
+def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | None = None,
+           same_horizon: bool = True, key: int = 0, progress: bool = True,
+           devices=None) -> training.TrainResult:
+    """Trains on ``refined_env(result.config.env, factor)`` starting from ``result``'s networks.
+
+    Args:
+        result: a coarse ``TrainResult`` (any number of seeds; each fine seed starts from the
+            coarse seed of the same index).
+        factor: refinement of step, cell width and target radius (integer >= 2).
+        n_updates: updates of the fine run (default: the coarse run's ``n_updates``).
+        same_horizon: scale the discount and GAE lambda to the finer step so that their
+            horizons stay the same in time (gamma^(1/factor)).
+        key: integer seed of the fine run's rollouts.
+        progress, devices: as for ``apnjax.train``.
+
+    Returns:
+        The fine ``TrainResult`` (its curves start at the fine run's first update).
+
+    Raises:
+        ValueError: a paper-width critic, or a bad ``factor`` / ``n_updates``.
+    """
+    started = time.perf_counter()
+    cfg = _refined_config(result.config, factor, n_updates, same_horizon)
+    parents = parent_cells(result.config.env, cfg.env)
+    seeds = len(np.asarray(result.state.update))
+    mesh, keys = training._seed_keys(seeds, key, devices)
+    fresh = training._init_seeds(keys, cfg, mesh)
+    actor, critic = (jax.vmap(lambda p: optimiser.network_state(p, cfg))(prolong(p, parents))
+                     for p in (result.state.actor.params, result.state.critic.params))
+    # A fresh copy laid over the mesh: the chunks donate their input, and the shared weights
+    # must not be taken from the coarse result.
+    runner = sharding.distribute(fresh._replace(actor=actor, critic=critic), mesh)
+    run = functools.partial(training._run_seeds, mesh=mesh)
+    return training.TrainResult(cfg, *training._drive(run, runner, cfg, cfg, None, None,
+                                                      progress, started))
+
+
+__all__ = ["parent_cells", "prolong", "refine", "refined_env"]

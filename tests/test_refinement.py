@@ -1,0 +1,66 @@
+"""apnjax.refine: coarse-to-fine training starts the fine agent from the coarse one."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_train import SMALL, _fast, _paper
+
+import apnjax
+from apnjax import env
+from apnjax.agents import cells
+from apnjax.refinement import parent_cells, prolong, refined_env
+
+
+def test_every_fine_cell_maps_to_the_coarse_cell_that_holds_it():
+    fine = refined_env(SMALL, 2)
+    assert fine.resolution == (26, 26) and fine.max_steps == 2 * SMALL.max_steps
+    assert float(fine.dt) == pytest.approx(SMALL.dt / 2)
+    assert float(fine.target_radius) == pytest.approx(SMALL.target_radius / 2)
+    parents = parent_cells(SMALL, fine)
+    points = jax.random.uniform(jax.random.key(0), (5000, 2)) * 1.3
+    np.testing.assert_array_equal(parents[np.asarray(env.cell_index(points, fine))],
+                                  env.cell_index(points, SMALL))
+    # Each coarse cell holds factor^2 fine cells.
+    np.testing.assert_array_equal(np.bincount(parents, minlength=SMALL.n_cells), 4)
+
+
+def test_prolonged_networks_compute_the_coarse_networks_on_every_fine_cell():
+    cfg = _fast()
+    nets = cells.networks_for(cfg)
+    fine_cfg = dataclasses.replace(cfg, env=refined_env(cfg.env, 3))
+    fine_nets = cells.networks_for(fine_cfg)
+    parents = parent_cells(cfg.env, fine_cfg.env)
+    for coarse, fine_module in ((nets.actor, fine_nets.actor), (nets.critic, fine_nets.critic)):
+        variables = coarse.init(jax.random.key(1), jnp.int32(0))
+        fine_variables = prolong(variables, parents)
+        all_fine = jnp.arange(fine_cfg.env.n_cells)
+        np.testing.assert_allclose(fine_module.apply(fine_variables, all_fine),
+                                   coarse.apply(variables, jnp.asarray(parents)), rtol=1e-6)
+
+
+def test_a_refined_run_starts_from_the_coarse_parameters():
+    coarse = apnjax.train(_fast(), seeds=2, progress=False)
+    # With learning rates of 1e-20 training leaves the networks where they start.
+    frozen = coarse._replace(config=dataclasses.replace(coarse.config, actor_lr=1e-20,
+                                                         critic_lr=1e-20))
+    fine = apnjax.refine(frozen, factor=2, n_updates=2, progress=False)
+    assert fine.config.env.resolution == (26, 26)
+    assert float(fine.config.discount) == pytest.approx(coarse.config.discount ** 0.5)
+    parents = parent_cells(coarse.config.env, fine.config.env)
+    expected = prolong(coarse.state.actor.params, parents)
+    for got, want in zip(jax.tree.leaves(fine.state.actor.params), jax.tree.leaves(expected),
+                         strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-6)
+    assert np.asarray(fine.curves.update)[0, -1] == 2
+    jax.tree.map(np.asarray, coarse.state)  # the coarse result is left intact
+
+
+def test_refine_refuses_the_paper_critic_and_bad_factors():
+    paper = apnjax.train(_paper(critic_hidden=None), seeds=1, progress=False)
+    with pytest.raises(ValueError, match="critic of fixed width"):
+        apnjax.refine(paper, progress=False)
+    with pytest.raises(ValueError, match="factor must be an integer >= 2"):
+        refined_env(SMALL, 1)
