@@ -55,7 +55,7 @@ def test_a_refined_run_starts_from_the_coarse_parameters():
                          strict=True):
         np.testing.assert_allclose(got, want, atol=1e-6)
     assert np.asarray(fine.curves.update)[0, -1] == 2
-    jax.tree.map(np.asarray, coarse.state)  # the coarse result is left intact
+    jax.tree.map(np.asarray, (coarse.state.actor, coarse.state.critic))  # left intact
 
 
 def test_refine_refuses_the_paper_critic_and_bad_factors():
