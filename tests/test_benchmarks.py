@@ -51,3 +51,8 @@ def test_integration_accuracy_measures_the_cost_of_a_step():
 def test_certified_benchmark_imports_against_the_current_api():
     certified = _script("certified")
     assert set(certified.GRF) | set(certified.ANALYTIC) == set(__import__("apnjax").PRESETS)
+
+
+def test_paper_screen_imports_against_the_current_api():
+    screen = _script("paper_screen")
+    assert callable(screen.main)
