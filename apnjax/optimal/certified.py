@@ -107,7 +107,7 @@ def certified(
     v0: float = 1.0,
     methods=METHODS,
     spacing: float | None = None,
-    refinements: int = 2,
+    refinements: int = 3,
     segments: int | None = None,
     hj_grid=201,
     hj_accuracies=("low", "very_high"),
@@ -125,7 +125,9 @@ def certified(
             only for linear and shear flows).
         spacing: the global lattice's spacing (default: 4 node spacings of a gridded field,
             or about 12,000 nodes over the domain for an analytic one).
-        refinements: corridor refinements, each at half the previous spacing.
+        refinements: corridor refinements, each at half the previous spacing (3: on the GRF
+            presets the graph then comes within 0.25% of the transcription, with 2 it was
+            0.7-1.6% above).
         segments: polyline segments of the transcription (default: about one per node
             spacing of a gridded field along the path; 400 for analytic fields).
         hj_grid: nodes per side of the HJ grid (see ``apnjax.optimal.hj``).
@@ -182,6 +184,7 @@ def certified(
                                     max_time=limit)
 
     best_graph = None
+    graph_paths: list[np.ndarray] = []
     if "graph" in methods:
         reference, width, current = None, math.inf, spacing
         resolution = field.resolution()
@@ -206,6 +209,7 @@ def certified(
             flight = fly_path(solution.path, solution.time)
             convergence.append((current, flight.time))
             best_graph = (solution, flight)
+            graph_paths.append(solution.path)
             reference, width = solution.path, _CORRIDOR_SPACINGS * current
             current /= 2.0
         if best_graph is not None:
@@ -248,22 +252,29 @@ def certified(
         if best_graph is None:
             notes.append("transcription: skipped (no lattice path to seed it)")
         else:
-            # Seeded with the best flown path so far (the graph's, or HJ's where it arrives).
-            seeds = {name: f for name, f in flown.items() if f.arrived}
-            seed = best_graph[0].path
+            # Seeded with the best flown path so far (HJ's where it arrives) and with the two
+            # finest graph paths: path optimisation finds the local optimum near its seed.
+            seeds = {name: f for name, f in flown.items() if f.arrived and name != "graph"}
+            candidates = graph_paths[-2:]
             if seeds:
-                seed = seeds[min(seeds, key=lambda name: seeds[name].time)].path
-            if segments is None:
-                resolution = field.resolution()
-                length = float(np.sum(np.linalg.norm(np.diff(seed, axis=0), axis=1)))
-                count = 400 if resolution is None else round(length / resolution.spacing)
-            else:
-                count = int(segments)
-            _checks.integer_at_least("segments", count, 2)
-            optimum = transcription.optimise_path(field, seed, target, radius, v0=v0,
-                                                  segments=count)
-            flight = fly_path(optimum.path, optimum.time) if math.isfinite(optimum.time) \
-                else None
+                candidates.append(seeds[min(seeds, key=lambda name: seeds[name].time)].path)
+            resolution = field.resolution()
+            best_transcription = None
+            for seed in candidates:
+                if segments is None:
+                    length = float(np.sum(np.linalg.norm(np.diff(seed, axis=0), axis=1)))
+                    count = 400 if resolution is None else round(length / resolution.spacing)
+                else:
+                    count = int(segments)
+                _checks.integer_at_least("segments", count, 2)
+                optimum = transcription.optimise_path(field, seed, target, radius, v0=v0,
+                                                      segments=count)
+                flight = fly_path(optimum.path, optimum.time) if math.isfinite(optimum.time) \
+                    else None
+                flown_time = flight.time if flight is not None else math.inf
+                if best_transcription is None or flown_time < best_transcription[2]:
+                    best_transcription = (optimum, flight, flown_time)
+            optimum, flight, _ = best_transcription
             record("transcription", optimum.time, flight)
 
     if "exact" in methods and isinstance(field, (LinearFlow, ShearFlow)):
