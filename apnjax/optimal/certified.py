@@ -218,8 +218,8 @@ def certified(
             if len(times) >= 2 and all(math.isfinite(t) for t in times[-2:]):
                 change = abs(times[-1] - times[-2]) / times[-1]
                 if change > AGREEMENT:
-                    notes.append(f"not converged: graph times move by {100 * change:.1f}% "
-                                 "per halving")
+                    notes.append(f"graph: still moving by {100 * change:.1f}% per lattice "
+                                 "halving")
 
     if "hj" in methods:
         try:
