@@ -24,7 +24,7 @@ INTEGRATORS = ("rk4", "euler")
 # of 2048 substeps a step (benchmarks/integration_accuracy.py, BENCHMARKS.md): 200 random
 # steps end within 4e-4 of the reference up to 4.1 spacings a substep, and 0.26 away at 5.4
 # (grf2-I) to 3 at 37 (one substep of grf4-I): the bilinear force is stiff inside a cell.
-# 3 keeps a margin of 1.4 to the first failure.
+# 3 is 1.4x below the largest move measured to pass (4.1) and 1.8x below the first to fail.
 NODES_PER_SUBSTEP = 3.0
 
 
@@ -70,12 +70,24 @@ def rk4_step(field: Field, r: Array, direction: Array, v0, h, k1=None) -> Array:
     return r + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def substep_move(field: Field, h, v0) -> float | None:
+    """Node spacings a substep of length ``h`` may move through a gridded field.
+
+    The move at the fastest speed the field allows, v0 + max |f|, in units of the node
+    spacing; None for analytic fields (and callables), which have no node spacing.
+    """
+    scale = field.resolution()
+    if scale is None:
+        return None
+    return float(h) * (float(v0) + scale.max_speed) / scale.spacing
+
+
 def resolving_substeps(field: Field, dt, v0, nodes_per_substep=NODES_PER_SUBSTEP) -> int:
     """The number of substeps of a step ``dt`` that resolves ``field``.
 
     A gridded field is resolved when one substep moves the particle at most
-    ``nodes_per_substep`` node spacings at the fastest speed the field allows, v0 + max |f|.
-    Analytic fields (and callables, whose scale is unknown) need one substep.
+    ``nodes_per_substep`` node spacings (``substep_move``). Analytic fields (and callables,
+    whose scale is unknown) need one substep.
 
     Args:
         field: the external field.
@@ -86,11 +98,10 @@ def resolving_substeps(field: Field, dt, v0, nodes_per_substep=NODES_PER_SUBSTEP
     Returns:
         An integer >= 1.
     """
-    scale = field.resolution()
-    if scale is None:
+    move = substep_move(field, dt, v0)
+    if move is None:
         return 1
-    longest = nodes_per_substep * scale.spacing / (float(v0) + scale.max_speed)
-    return max(1, math.ceil(float(dt) / longest - 1e-9))
+    return max(1, math.ceil(move / nodes_per_substep - 1e-9))
 
 
 def integrator(name: str) -> Callable:

@@ -134,8 +134,8 @@ class EnvParams:
         if resolving is not None and self.substeps < resolving and self.integrator == "rk4":
             warnings.warn(
                 f"substeps={self.substeps} does not resolve this field: it needs {resolving} "
-                f"(one substep may move {self._moves_per_substep():.1f} node spacings; beyond "
-                f"about 6 the flight diverges from the true path by O(1) over 200 steps). Use "
+                f"(one substep may move {self._moves_per_substep():.1f} node spacings; from about "
+                f"5 the flight ends O(0.1-10) away from the true path after 200 steps). Use "
                 "substeps=None to choose them automatically, or measure the error with "
                 "apnjax.env.integration_error(params).",
                 UnresolvedFieldWarning,
@@ -160,9 +160,8 @@ class EnvParams:
         return dynamics.resolving_substeps(self.field, np.max(dt), np.min(v0))
 
     def _moves_per_substep(self) -> float:
-        scale = self.field.resolution()
-        speed = float(np.min(_checks.concrete(self.v0))) + scale.max_speed
-        return float(np.max(_checks.concrete(self.dt))) / self.substeps * speed / scale.spacing
+        dt, v0 = np.max(_checks.concrete(self.dt)), np.min(_checks.concrete(self.v0))
+        return dynamics.substep_move(self.field, dt / self.substeps, v0)
 
     @property
     def n_cells(self) -> int:

@@ -21,7 +21,7 @@ import warnings
 import jax
 
 import apnjax
-from apnjax import env
+from apnjax import dynamics, env
 
 SUBSTEPS = (1, 2, 4, 6, 8, 12, 16, 24, 32)
 REFERENCE_SUBSTEPS = 2048
@@ -53,12 +53,11 @@ def main() -> None:
     warnings.simplefilter("ignore", env.UnresolvedFieldWarning)
     for name in args.presets:
         base = apnjax.preset(name).env
-        scale = base.field.resolution()
         for substeps in sorted({*SUBSTEPS, base.substeps}):
             params = dataclasses.replace(base, substeps=substeps)
             error = env.integration_error(params, sequences=args.sequences,
                                           refinement=REFERENCE_SUBSTEPS // substeps)
-            moved = float(base.dt) / substeps * (float(base.v0) + scale.max_speed) / scale.spacing
+            moved = dynamics.substep_move(base.field, float(base.dt) / substeps, base.v0)
             mark = " (default)" if substeps == base.substeps else ""
             print(f"{name:<8} {substeps:>8} {moved:>13.1f} {error.end_distance.max():>13.2e} "
                   f"{str(bool(error.outcome_agrees.all())):>9} {_step_cost(params):>8.2f}{mark}")

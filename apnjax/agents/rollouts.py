@@ -95,7 +95,8 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
     """
     env_params = cfg.env
     episodes, slots, max_steps = cfg.episodes_per_update, cfg.paper_slots, env_params.max_steps
-    first_obs, first_state = _episode_starts(jax.random.fold_in(key, 2), cfg, slots)
+    # Every episode's start, drawn once: the loop only looks its slot's up.
+    starts_obs, starts_state = _episode_starts(jax.random.fold_in(key, 2), cfg, episodes)
     step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
 
     def keep_going(carry):
@@ -116,7 +117,9 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
         following = carry["started"] + rank
         episode = jnp.where(done, jnp.where(following < episodes, following, -1), episode)
         restart = done | ~active
-        start_obs, start_state = _episode_starts(jax.random.fold_in(key, 2), cfg, slots)
+        chosen = jnp.clip(episode, 0, episodes - 1)
+        start_obs, start_state = starts_obs[chosen], jax.tree.map(lambda x: x[chosen],
+                                                                   starts_state)
         return dict(
             key=key,
             state=jax.tree.map(lambda s, n: jnp.where(_rows(restart, n), s, n),
@@ -135,7 +138,7 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
         )
 
     carry = dict(
-        key=key, state=first_state, obs=first_obs,
+        key=key, state=jax.tree.map(lambda x: x[:slots], starts_state), obs=starts_obs[:slots],
         episode=jnp.arange(slots), t=jnp.zeros(slots, jnp.int32),
         started=jnp.int32(slots), finished=jnp.int32(0),
         cells=jnp.zeros((episodes, max_steps), jnp.int32),
