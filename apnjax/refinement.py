@@ -30,11 +30,12 @@ from apnjax.config import TrainConfig
 from apnjax.env import EnvParams, cell_centers, cell_index
 
 
-def refined_env(env: EnvParams, factor: int = 2) -> EnvParams:
+def refined_env(env: EnvParams, factor: int = 2, *, cells: bool = True) -> EnvParams:
     """``env`` with the step, the cell width and the target radius divided by ``factor``.
 
     The domain stays, so every fine cell lies in exactly one coarse cell; the episode limit
-    grows by ``factor`` (the same time limit) and the substeps are chosen afresh.
+    grows by ``factor`` (the same time limit) and the substeps are chosen afresh. With
+    ``cells=False`` the cells stay as they are and only the step and the radius shrink.
 
     Raises:
         ValueError, TypeError: ``factor`` is not an integer >= 2.
@@ -43,7 +44,8 @@ def refined_env(env: EnvParams, factor: int = 2) -> EnvParams:
     nx, ny = env.resolution
     return dataclasses.replace(
         env, dt=env.dt / factor, target_radius=env.target_radius / factor,
-        resolution=(nx * factor, ny * factor), max_steps=env.max_steps * factor, substeps=None,
+        resolution=(nx * factor, ny * factor) if cells else (nx, ny),
+        max_steps=env.max_steps * factor, substeps=None,
     )
 
 
@@ -62,13 +64,14 @@ def prolong(variables, parents) -> dict:
     return networks.with_table(variables, kernel)
 
 
-def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool):
+def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool,
+                    cells: bool):
     if cfg.critic_hidden is None:
         raise ValueError(
             "refine needs a critic of fixed width (critic_hidden); the paper's critic is as wide "
             "as the grid has cells, so its weights do not carry over to a finer grid"
         )
-    changes = dict(env=refined_env(cfg.env, factor))
+    changes = dict(env=refined_env(cfg.env, factor, cells=cells))
     if n_updates is not None:
         _checks.integer_at_least("n_updates", n_updates, 1)
         changes.update(n_updates=n_updates, curve_every=math.gcd(n_updates, cfg.curve_every))
@@ -80,7 +83,7 @@ def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool
 
 
 def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | None = None,
-           same_horizon: bool = True, key: int = 0, progress: bool = True,
+           same_horizon: bool = True, cells: bool = True, key: int = 0, progress: bool = True,
            devices=None) -> training.TrainResult:
     """Trains on ``refined_env(result.config.env, factor)`` starting from ``result``'s networks.
 
@@ -91,6 +94,8 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
         n_updates: updates of the fine run (default: the coarse run's ``n_updates``).
         same_horizon: scale the discount and GAE lambda to the finer step so that their
             horizons stay the same in time (gamma^(1/factor)).
+        cells: refine the cells too (the default); ``False`` halves only step and radius,
+            e.g. after training fine cells at a coarse step.
         key: integer seed of the fine run's rollouts.
         progress, devices: as for ``apnjax.train``.
 
@@ -101,7 +106,7 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
         ValueError: a paper-width critic, or a bad ``factor`` / ``n_updates``.
     """
     started = time.perf_counter()
-    cfg = _refined_config(result.config, factor, n_updates, same_horizon)
+    cfg = _refined_config(result.config, factor, n_updates, same_horizon, cells)
     parents = parent_cells(result.config.env, cfg.env)
     seeds = len(np.asarray(result.state.update))
     mesh, keys = training._seed_keys(seeds, key, devices)

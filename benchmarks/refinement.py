@@ -1,0 +1,84 @@
+"""Coarse-to-fine chains: does the gap shrink as step and cells are refined together?
+
+Trains a preset's environment at h = h_preset * coarsest from scratch (fast recipe), then
+refines it ``levels - 1`` times by a factor of 2 with ``apnjax.refine``; prints, for every
+level, the seeds whose greedy path (re-flown at 16x the substeps) reaches the ball, the
+median / best gap to the ball optimum of that level, the whole-step floor and the seconds.
+
+    python benchmarks/refinement.py --preset shear-II --coarsest 2 --levels 3
+    python benchmarks/refinement.py --preset linear-I --coarsest 1 --levels 2 --per-time
+
+``--cells-first`` starts instead with the finest cells at the coarsest step: the first level
+trains at h_preset * coarsest with cells ``2^(levels-1)`` times finer, and each refinement then
+halves only the step (``apnjax.refine(..., cells=False)``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+import apnjax
+from apnjax import config, figures
+from apnjax.refinement import refine
+
+
+def _level_env(name: str, coarsest: float, cell_factor: int, per_time: bool):
+    base = apnjax.preset(name, mode="fast").env
+    nx, ny = base.resolution
+    dt = base.dt * coarsest
+    return dataclasses.replace(
+        base, dt=dt, target_radius=base.target_radius * coarsest,
+        resolution=(round(nx / coarsest * cell_factor), round(ny / coarsest * cell_factor)),
+        max_steps=round(base.max_steps / coarsest), substeps=None, charge_partial_step=per_time)
+
+
+def _row(result, seconds: float) -> str:
+    env = result.config.env
+    optimum = figures.optimal_reference(env).time
+    evaluation = apnjax.evaluate(result)
+    times = np.asarray(evaluation.reflown_time, dtype=float)
+    gaps = (times[np.isfinite(times)] - optimum) / optimum
+    floor = math.ceil(optimum / float(env.dt) - 1e-9) * float(env.dt) / optimum - 1.0
+    median = f"{100 * np.median(gaps):+.2f}%" if gaps.size else "-"
+    best = f"{100 * gaps.min():+.2f}%" if gaps.size else "-"
+    nx, ny = env.resolution
+    return (f"| h = {float(env.dt):g} | {nx} x {ny} | {gaps.size}/{times.size} | {median} | {best} "
+            f"| {100 * floor:+.2f}% | {seconds:.0f} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="shear-II")
+    parser.add_argument("--coarsest", type=float, default=2.0, help="h / h_preset of level 1")
+    parser.add_argument("--levels", type=int, default=3)
+    parser.add_argument("--updates", type=int, default=800, help="updates per level")
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--per-time", action="store_true", help="charge_partial_step=True")
+    parser.add_argument("--cells-first", action="store_true")
+    args = parser.parse_args()
+
+    cell_factor = 2 ** (args.levels - 1) if args.cells_first else 1
+    env = _level_env(args.preset, args.coarsest, cell_factor, args.per_time)
+    print(f"{args.preset}, {args.seeds} seeds, {args.updates} updates a level, "
+          f"{'per-time' if args.per_time else 'whole-step'} reward"
+          f"{', cells first' if args.cells_first else ''}")
+    print("| level | cells | reaching | median gap | best seed | floor | s |")
+    print("|---|---|---|---|---|---|---|")
+    started = time.perf_counter()
+    cfg = config.fast(env, n_updates=args.updates, curve_every=math.gcd(args.updates, 20))
+    result = apnjax.train(cfg, seeds=args.seeds,
+                          progress=False)
+    print(_row(result, time.perf_counter() - started), flush=True)
+    for _ in range(args.levels - 1):
+        started = time.perf_counter()
+        result = refine(result, 2, cells=not args.cells_first, progress=False)
+        print(_row(result, time.perf_counter() - started), flush=True)
+
+
+if __name__ == "__main__":
+    main()
