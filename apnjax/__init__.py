@@ -2,11 +2,11 @@
 
 from apnjax import baselines, config, dynamics, env, fields, optimal
 from apnjax.config import TrainConfig
-from apnjax.evaluate import evaluate
-from apnjax.io import load, save
+from apnjax.evaluation import evaluate
 from apnjax.presets import PRESETS, Preset, preset
 from apnjax.refinement import refine
-from apnjax.train import make_train, resume, sweep, train
+from apnjax.storage import load, save
+from apnjax.training import make_train, resume, sweep, train
 
 __all__ = [
     "PRESETS", "Preset", "TrainConfig", "baselines", "config", "dynamics", "env", "evaluate",

@@ -42,8 +42,8 @@ def _train(args: argparse.Namespace) -> int:
     import dataclasses
 
     from apnjax import config, optimal, preset
-    from apnjax.evaluate import format_summary, summarize
-    from apnjax.train import train
+    from apnjax.evaluation import format_summary, summarize
+    from apnjax.training import train
 
     chosen = preset(args.preset, mode=args.mode)
     env = dataclasses.replace(chosen.env, charge_partial_step=not args.paper_reward)
@@ -66,7 +66,7 @@ def _train(args: argparse.Namespace) -> int:
         print(f"(a whole-step reward cannot tell arrivals within a step apart: its best is "
               f"{steps} steps, arrival in ({reference:.4f}, {steps * env.dt:.4f}])")
     if args.out:
-        from apnjax.figures import save_result
+        from apnjax.storage import save_result
 
         print(f"saved to {save_result(result, args.out, chosen.name)}")
     return 0
@@ -75,15 +75,15 @@ def _train(args: argparse.Namespace) -> int:
 def _optimal(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from apnjax import figures, preset
-    from apnjax.figures import optimal_reference
-    from apnjax.io import atomic_write
+    from apnjax import preset
+    from apnjax.optimal import reference as references
+    from apnjax.storage import atomic_write
 
     params = preset(args.preset).env
-    reference = optimal_reference(params, hj_grids=tuple(args.grid))
+    reference = references.optimal_reference(params, hj_grids=tuple(args.grid))
     status = "certified" if reference.certified else "NOT certified"
     if reference.certified and not reference.converged:
-        status += f", not converged: graph {figures.convergence_text(reference)}"
+        status += f", not converged: graph {references.convergence_text(reference)}"
     print(f"preset {args.preset}: T* = {reference.time:.6f} to the target ball of radius "
           f"{float(params.target_radius):g} ({reference.method}, {status})")
     if reference.note:

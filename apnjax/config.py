@@ -37,8 +37,8 @@ import dataclasses
 from typing import Any
 
 from apnjax import _checks, dynamics
+from apnjax._pytree import pytree_dataclass, static
 from apnjax.env import EnvParams
-from apnjax.fields import pytree_dataclass, static
 from apnjax.presets import TRAINING_MODES as MODES
 from apnjax.presets import Preset
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -188,3 +189,48 @@ def first_entry(
     fraction = jnp.where(hit, fraction, 1.0)
     point = jnp.where(hit, point, r1)
     return hit, fraction, point
+
+
+class BallMove(NamedTuple):
+    """One integrator step and where it first enters a ball (see ``move_into_ball``).
+
+    Attributes:
+        end: the position after the full step.
+        end_velocity: dr/dt at ``end`` (reusable as the next step's first RK4 stage).
+        hit: whether the step enters the ball.
+        fraction: the fraction of the step at which it does (1 without a hit).
+        entry: the entry point (``end`` without a hit).
+    """
+
+    end: Array
+    end_velocity: Array
+    hit: Array
+    fraction: Array
+    entry: Array
+
+
+def move_into_ball(field: Field, r: Array, direction: Array, v0, h, center: Array, radius,
+                   start_velocity: Array | None = None, scheme: str = "rk4") -> BallMove:
+    """One step of heading ``direction`` from ``r`` and its first entry into a ball.
+
+    The one kernel every flight in apnjax uses (the environment, HJ's feedback flight, the
+    planners' and the certified paths' flights), so that arrival inside a step is decided
+    the same way everywhere: on the cubic Hermite curve through both ends for RK4 (fourth
+    order), on the chord for Euler (exact).
+
+    Args:
+        field, r, direction, v0, h: as ``rk4_step``.
+        center, radius: the ball.
+        start_velocity: dr/dt at ``r`` if already known (saves one field evaluation).
+        scheme: the integrator, ``"rk4"`` or ``"euler"``.
+
+    Returns:
+        A ``BallMove``.
+    """
+    if start_velocity is None:
+        start_velocity = velocity(field, r, direction, v0)
+    end = integrator(scheme)(field, r, direction, v0, h, start_velocity)
+    end_velocity = velocity(field, end, direction, v0)
+    velocities = (start_velocity, end_velocity) if scheme == "rk4" else None
+    hit, fraction, entry = first_entry(r, end, center, radius, velocities, h)
+    return BallMove(end, end_velocity, hit, fraction, entry)

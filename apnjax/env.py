@@ -28,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from apnjax import _checks, dynamics
-from apnjax.fields import Field, GridField, pytree_dataclass, static
+from apnjax._pytree import pytree_dataclass, static
+from apnjax.fields import Field, GridField
 
 Array = jax.Array
 
@@ -275,6 +276,20 @@ def _exit_point(inside: Array, outside: Array, params: EnvParams) -> Array:
     return inside + jnp.clip(jnp.min(fractions), 0.0, 1.0) * chord
 
 
+def auto_reset(done: Array, fresh, running):
+    """Auto-reset: per agent, the ``fresh`` episode where ``done``, else the ``running`` one.
+
+    Args:
+        done: (batch...) bools, e.g. ``terminated | truncated`` of a vmapped ``step``.
+        fresh, running: pytrees with the same leading batch axes, e.g. ``(obs, state)`` of a
+            ``reset`` and of the ``step``.
+    """
+    def choose(new, old):
+        return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - done.ndim)), new, old)
+
+    return jax.tree.map(choose, fresh, running)
+
+
 def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     """Moves the particle for one step at the heading of ``action``.
 
@@ -293,20 +308,15 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     del key
     direction = dynamics.heading(heading_of(action, params))
     h = params.dt / params.substeps
-    advance = dynamics.integrator(params.integrator)
     target = jnp.asarray(params.target, dtype=jnp.float32)
-    refine = params.integrator == "rk4"
 
     def substep(carry, index):
         position, velocity, arrived, left, fraction = carry
         done = arrived | left
-        next_position = advance(params.field, position, direction, params.v0, h, velocity)
         # The end velocity serves twice: for the in-step arrival and as the next k1.
-        next_velocity = dynamics.velocity(params.field, next_position, direction, params.v0)
-        velocities = (velocity, next_velocity) if refine else None
-        hit, hit_fraction, entry = dynamics.first_entry(
-            position, next_position, target, params.target_radius, velocities, h
-        )
+        next_position, next_velocity, hit, hit_fraction, entry = dynamics.move_into_ball(
+            params.field, position, direction, params.v0, h, target, params.target_radius,
+            velocity, params.integrator)
         hit = hit & ~done
         exits = ~done & ~hit & _outside(next_position, params)
         # Where the path leaves, it ends on the boundary (not wherever the substep overshot).

@@ -19,7 +19,6 @@ Constructors:
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -29,25 +28,12 @@ import numpy as np
 from jax.scipy.ndimage import map_coordinates
 
 from apnjax import _checks
+from apnjax._pytree import pytree_dataclass, static
 
 Array = jax.Array
 
 # Derivatives of a gridded potential: per unit length of the domain, or per grid node.
 GRADIENT_UNITS = ("length", "node")
-
-
-def pytree_dataclass(cls):
-    """Makes ``cls`` a frozen dataclass and a JAX pytree.
-
-    Fields declared with ``dataclasses.field(metadata={"static": True})`` become static
-    (part of the tree structure, hashed by ``jit``); all others are leaves.
-    """
-    return jax.tree_util.register_dataclass(dataclasses.dataclass(frozen=True)(cls))
-
-
-def static(**kwargs):
-    """A dataclass field that is static for JAX (a Python value, not a leaf)."""
-    return dataclasses.field(metadata={"static": True}, **kwargs)
 
 
 class Field:

@@ -1,9 +1,8 @@
 """The paper's figures, made from saved training results and optimal references.
 
-A *runs directory* holds one sub-directory per preset, named as the preset, with the file
-``result.pkl`` that ``apnjax.io.save`` wrote (``save_result`` writes it, ``load_result``
-reads it). Every figure function takes that directory, draws from the results in it, computes
-the optimal references it needs on the fly (``optimal_reference``) unless they are handed in,
+Every figure function takes a *runs directory* (``apnjax.storage.save_result`` writes one
+result per preset into it), draws from the results in it, computes the optimal references it
+needs on the fly (``apnjax.optimal.reference.optimal_reference``) unless they are handed in,
 and returns the matplotlib Figure:
 
 * ``fig3a`` ... ``fig3d``: linear-I, linear-II, shear-I, shear-II: the greedy heading map of
@@ -15,8 +14,7 @@ and returns the matplotlib Figure:
 * ``figE1``: degenerate trajectories of linear-II and shear-II: every reaching seed's greedy
   path, their average, two paths of identical step count, the critic's value map.
 
-The *best seed* is the one whose greedy path arrives first (if none arrives, the one that
-ends nearest the target).
+The *best seed* is ``apnjax.analysis.best_seed``'s.
 """
 
 from __future__ import annotations
@@ -25,82 +23,29 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from apnjax import env as environment
-from apnjax import fields, io, plot
-from apnjax.agents import cells
+from apnjax import fields, plot
+from apnjax.analysis import best_seed, critic_values, degenerate_pair, greedy_paths, policy_headings
 from apnjax.baselines import planners, qlearning
 from apnjax.env import EnvParams
-from apnjax.io import atomic_write
-from apnjax.optimal import certified, exact
-from apnjax.presets import PRESETS, preset
+from apnjax.optimal.reference import (
+    Reference,
+    has_closed_form,
+    optimal_reference,
+)
+from apnjax.presets import preset
+from apnjax.storage import atomic_write, load_result
 
-RESULT_FILE = "result.pkl"
-DEFAULT_HJ_GRIDS = (201,)
 # SI Fig. D.1: the planners' linear flows, and the Q-learning shear flow.
 PLANNER_STRENGTHS = (0.35, 0.5)
 QLEARNING_STRENGTH = -0.8
 
 _OPTIMAL_STYLE = dict(linestyle="--", color="black", linewidth=1.4)
-
-
-# ----------------------------------------------------------------------------- files
-
-
-def result_path(runs_dir, name: str) -> Path:
-    """Where the training result of preset ``name`` lives in a runs directory.
-
-    Raises:
-        ValueError: ``name`` is not a preset.
-    """
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
-    return Path(runs_dir) / name / RESULT_FILE
-
-
-def save_result(result, runs_dir, name: str) -> Path:
-    """Saves a ``TrainResult`` as preset ``name``'s result in ``runs_dir`` (atomically).
-
-    Returns:
-        The path of the written file.
-
-    Raises:
-        ValueError: unknown preset, or a directory that cannot be created or written.
-    """
-    path = result_path(runs_dir, name)
-    io.save(result, path)  # makes the folders; raises ValueError naming an unwritable path
-    return path
-
-
-def load_result(runs_dir, name: str):
-    """Reads preset ``name``'s ``TrainResult`` from a runs directory.
-
-    Raises:
-        ValueError: unknown preset, no result file, or a file that is not a readable apnjax
-            training result (the message names the path).
-    """
-    path = result_path(runs_dir, name)
-    if not path.is_file():
-        raise ValueError(
-            f"no training result for {name} at {path}: train it first "
-            f"(apnjax train {name} --out {runs_dir})"
-        )
-    try:
-        result = io.load(path)
-    # Unpickling a damaged file can fail in many ways (EOFError, UnpicklingError, ...):
-    # whatever it is, the message names the file.
-    except Exception as error:
-        raise ValueError(f"{path} is not a readable apnjax training result: {error}") from error
-    if not hasattr(result, "greedy") or not hasattr(result, "config"):
-        raise ValueError(f"{path} is not a readable apnjax training result")
-    return result
 
 
 def write_figure(figure: Figure, stem, formats: Sequence[str] = ("png", "pdf"),
@@ -113,157 +58,6 @@ def write_figure(figure: Figure, stem, formats: Sequence[str] = ("png", "pdf"),
                                                                       dpi=dpi))
         for extension in formats
     ]
-
-
-# ----------------------------------------------------------------------------- optima
-
-
-class Reference(NamedTuple):
-    """The optimum a learned path is judged against.
-
-    Attributes:
-        method: ``"exact"`` (Zermelo, linear and shear flows) or ``"certified"`` (the best
-            flown path of several methods, ``apnjax.optimal.certified``).
-        time: the reference time T*: exact, or the certified path's flown time (a real
-            trajectory's time, so an upper bound on the optimum).
-        path: (n, 2) the optimal path (certified: the flown path).
-        certified: exact, or a certified flight that arrives.
-        flown_time: certified: the flown time (inf: no method's flight arrived); exact: nan.
-        grids: certified: ((lattice spacing, flown time), ...) of the graph method, coarsest
-            first; exact: ().
-        note: how the reference was obtained and how far to trust it.
-        converged: exact, or two independent methods' flights agree within 0.5%.
-    """
-
-    method: str
-    time: float
-    path: np.ndarray
-    certified: bool
-    flown_time: float
-    grids: tuple
-    note: str
-    converged: bool = True
-
-
-def _has_closed_form(field) -> bool:
-    return isinstance(field, (fields.LinearFlow, fields.ShearFlow)) and np.ndim(field.k) == 0
-
-
-def convergence_text(reference: Reference) -> str:
-    """The graph method's flown times per lattice spacing, e.g. "10.143, 9.935, 9.824"."""
-    return ", ".join(f"{time:.3f}" for _, time in reference.grids)
-
-
-def _certified_reference(env: EnvParams, hj_grid: int, prefix: str = "") -> Reference:
-    solution = certified(env.field, env.domain, env.start, env.target,
-                         radius=float(env.target_radius), v0=float(env.v0), hj_grid=hj_grid)
-    methods = "; ".join(f"{name} {claimed:.4f} / {flown:.4f}"
-                        for name, (claimed, flown) in solution.methods.items())
-    note = f"{prefix}certified by flight: {solution.time:.4f} ({solution.method or 'none'})"
-    note += f"; claimed / flown per method: {methods}"
-    if solution.convergence:
-        spacings = ", ".join(f"{time:.4f} (h = {h:g})" for h, time in solution.convergence)
-        note += f"; graph by lattice spacing: {spacings}"
-    note += "; " + "; ".join(solution.notes)
-    return Reference("certified", solution.time, solution.path, solution.reachable,
-                     solution.time, solution.convergence, note, solution.converged)
-
-
-def optimal_reference(env: EnvParams, *, hj_grids: Sequence[int] = DEFAULT_HJ_GRIDS) -> Reference:
-    """The optimum for an environment's start and target ball.
-
-    Linear and shear flows use ``apnjax.optimal.exact``; every other field (and a shear case
-    where ``exact`` reports that its scan missed every extremal) uses
-    ``apnjax.optimal.certified``, the fastest flown path of a lattice graph, a path
-    transcription and HJ (on the finest grid of ``hj_grids``).
-
-    Args:
-        env: the environment (its field, domain, start, target, target radius and v0).
-        hj_grids: HJ nodes per side; the finest (last) is used by ``certified``.
-
-    Returns:
-        A ``Reference``.
-
-    Raises:
-        ValueError: empty ``hj_grids``.
-    """
-    if len(hj_grids) == 0:
-        raise ValueError("hj_grids must name at least one grid")
-    if _has_closed_form(env.field):
-        try:
-            solution = exact(env.field, env.start, env.target, v0=float(env.v0),
-                             radius=float(env.target_radius))
-        except RuntimeError as error:
-            return _certified_reference(env, hj_grids[-1], prefix=f"exact failed ({error}); ")
-        return Reference("exact", solution.time, solution.path, solution.reachable, math.nan,
-                         (), "exact (Zermelo extremals)")
-    return _certified_reference(env, hj_grids[-1])
-
-
-# ----------------------------------------------------------------------------- results
-
-
-def greedy_paths(result) -> list[np.ndarray]:
-    """Each seed's final greedy path, (n_i, 2) arrays (start to where the episode ended)."""
-    positions = np.asarray(result.greedy.positions)
-    lengths = np.asarray(result.greedy.length)
-    return [positions[i, : int(lengths[i]) + 1] for i in range(len(lengths))]
-
-
-def best_seed(result) -> int:
-    """The seed whose greedy path arrives first (none arrives: the one ending nearest)."""
-    times = np.asarray(result.arrival_time)
-    if np.isfinite(times).any():
-        return int(np.argmin(times))
-    ends = np.array([path[-1] for path in greedy_paths(result)])
-    target = np.asarray(result.config.env.target, dtype=float)
-    return int(np.argmin(np.linalg.norm(ends - target, axis=-1)))
-
-
-def _seed_params(params, seed: int):
-    return jax.tree.map(lambda leaf: leaf[seed], params)
-
-
-def _cell_grid(values: jax.Array, env: EnvParams) -> np.ndarray:
-    return np.asarray(values).reshape(env.resolution)  # cell i_x * ny + i_y -> [i_x, i_y]
-
-
-def policy_headings(result, seed: int) -> np.ndarray:
-    """The greedy heading (radians) of every cell for one seed, shape (nx, ny)."""
-    cfg = result.config
-    actor = cells.networks_for(cfg).actor
-    logits = actor.apply(_seed_params(result.state.actor.params, seed),
-                         jnp.arange(cfg.env.n_cells))
-    return _cell_grid(environment.heading_of(jnp.argmax(logits, axis=-1), cfg.env), cfg.env)
-
-
-def critic_values(result, seed: int) -> np.ndarray:
-    """The critic's value V of every cell for one seed, shape (nx, ny)."""
-    cfg = result.config
-    critic = cells.networks_for(cfg).critic
-    values = critic.apply(_seed_params(result.state.critic.params, seed),
-                          jnp.arange(cfg.env.n_cells))
-    return _cell_grid(values, cfg.env)
-
-
-def degenerate_pair(result) -> tuple[int, ...]:
-    """Two reaching seeds with the same step count whose paths differ most (SI Fig. E.1).
-
-    Returns:
-        (i, j) seed indices, or () when no two reaching seeds share a step count with
-        different paths.
-    """
-    reached = np.asarray(result.reached)
-    steps = np.asarray(result.greedy.length)
-    paths = [plot.resample_path(p) for p in greedy_paths(result)]
-    best, pair = 0.0, ()
-    for i in range(len(steps)):
-        for j in range(i + 1, len(steps)):
-            if reached[i] and reached[j] and steps[i] == steps[j]:
-                separation = float(np.max(np.linalg.norm(paths[i] - paths[j], axis=-1)))
-                if separation > best:
-                    best, pair = separation, (i, j)
-    return pair
 
 
 def _reference_for(name: str, env: EnvParams, references: Mapping | None) -> Reference:
@@ -293,7 +87,7 @@ def _learned_label(result, seed: int) -> str:
 
 def _field_label(field) -> str:
     kind = type(field).__name__.removesuffix("Flow").lower()
-    return f"{kind} flow, k = {float(field.k):g}" if _has_closed_form(field) else kind
+    return f"{kind} flow, k = {float(field.k):g}" if has_closed_form(field) else kind
 
 
 def _panel_size(env: EnvParams, width: float = 4.6) -> tuple[float, float]:
@@ -373,9 +167,9 @@ def _potential_figure(runs_dir, names: Sequence[str], references: Mapping | None
 
 
 def fig3e(runs_dir, *, references: Mapping | None = None) -> Figure:
-    """Fig. 3e: grf2-I and grf2-II over the potential U, with the HJ optimum (dashed).
+    """Fig. 3e: grf2-I and grf2-II over the potential U, with the certified optimum (dashed).
 
-    Arguments as ``fig3a``; the HJ reference is computed on ``DEFAULT_HJ_GRIDS`` unless given.
+    Arguments as ``fig3a``; the reference is computed (``optimal_reference``) unless given.
     """
     return _potential_figure(runs_dir, ("grf2-I", "grf2-II"), references)
 

@@ -23,8 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apnjax import _checks, sharding
-from apnjax import train as training
+from apnjax import _checks, sharding, training
 from apnjax.agents import networks, optimiser
 from apnjax.config import TrainConfig
 from apnjax.env import EnvParams, cell_centers, cell_index

@@ -3,7 +3,7 @@ and write every figure and the table the paper never printed (learned versus opt
 
 ``reproduce(out_dir)`` fills ``out_dir`` with::
 
-    runs/<preset>/result.pkl    training results (apnjax.io format); present ones are reused
+    runs/<preset>/result.pkl    training results (apnjax.storage format); present ones are reused
     figures/<name>.png, .pdf    fig3a ... fig3f, figD1, figE1 (see apnjax.figures)
     results.csv, results.md     one row per preset (see ``Row``)
 
@@ -17,7 +17,7 @@ whose re-flown path arrives and how many do, and the gap (median - T*) / T*. The
 exact (``apnjax.optimal.exact``) for the linear and shear flows and the certified flown
 optimum (``apnjax.optimal.certified``) for the GRF presets, marked "not converged" with the
 graph method's sequence over lattice spacings where its methods disagree
-(``apnjax.figures.optimal_reference``).
+(``apnjax.optimal.reference.optimal_reference``).
 """
 
 from __future__ import annotations
@@ -38,13 +38,14 @@ import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 
-from apnjax import _checks, config, figures
+from apnjax import _checks, config, figures, storage
 from apnjax.baselines import planners
 from apnjax.env import EnvParams
-from apnjax.evaluate import refly
-from apnjax.io import atomic_write
+from apnjax.evaluation import refly
+from apnjax.optimal.reference import Reference, convergence_text, optimal_reference
 from apnjax.presets import PRESETS, TRAINING_MODES, preset
-from apnjax.train import train
+from apnjax.storage import atomic_write
+from apnjax.training import train
 
 _STRAIGHT_LINE_SAMPLES = 20_000
 
@@ -99,7 +100,7 @@ class Row(NamedTuple):
         learned_median: median arrival time over those seeds (nan if none arrives).
         learned_min: the fastest of them.
         learned_max: the slowest of them.
-        optimum: the reference T* (see ``apnjax.figures.Reference``).
+        optimum: the reference T* (see ``apnjax.optimal.reference.Reference``).
         gap: (learned_median - optimum) / optimum.
         reference: ``"exact"`` or ``"certified"``.
         certified: exact, or a certified flight that arrives.
@@ -193,7 +194,7 @@ def learned_times(result) -> tuple[int, float, float, float]:
     """(seeds that arrive, median, min, max of their arrival times); nan without arrivals.
 
     The times are those of the final greedy action sequences (``result.greedy``) flown again
-    16x more finely (``apnjax.evaluate.refly``), so that only truly flown arrivals count.
+    16x more finely (``apnjax.evaluation.refly``), so that only truly flown arrivals count.
     """
     times = np.asarray(refly(result.greedy, result.config.env).arrival_time, dtype=np.float64)
     arrived = times[np.isfinite(times)]
@@ -202,7 +203,7 @@ def learned_times(result) -> tuple[int, float, float, float]:
     return int(arrived.size), float(np.median(arrived)), float(arrived.min()), float(arrived.max())
 
 
-def table_row(name: str, result, reference: figures.Reference) -> Row:
+def table_row(name: str, result, reference: Reference) -> Row:
     """The results-table line of one preset from its training result and its optimum."""
     env = result.config.env
     reached, median, fastest, slowest = learned_times(result)
@@ -218,7 +219,7 @@ def table_row(name: str, result, reference: figures.Reference) -> Row:
         dijkstra_planned=plans["dijkstra"].planned_time,
         astar_planned=plans["astar"].planned_time,
         reward="time used" if env.charge_partial_step else "whole steps", note=reference.note,
-        converged=reference.converged, convergence=figures.convergence_text(reference),
+        converged=reference.converged, convergence=convergence_text(reference),
     )
 
 
@@ -398,21 +399,21 @@ def reproduce(
 
     results, trained = {}, []
     for name in presets:
-        if figures.result_path(runs_dir, name).exists():
-            results[name] = figures.load_result(runs_dir, name)
+        if storage.result_path(runs_dir, name).exists():
+            results[name] = storage.load_result(runs_dir, name)
             _say(progress, f"{name}: using the saved result")
             continue
         cfg = training_config(name, settings)
         _say(progress, f"{name}: training {settings.seeds} seeds, {cfg.mode} mode, "
                        f"{cfg.n_updates} updates")
         results[name] = train(cfg, seeds=settings.seeds, key=0, progress=progress)
-        figures.save_result(results[name], runs_dir, name)
+        storage.save_result(results[name], runs_dir, name)
         trained.append(name)
 
     references, rows = {}, []
     for name in presets:
         _say(progress, f"{name}: optimum and baselines")
-        references[name] = figures.optimal_reference(results[name].config.env,
+        references[name] = optimal_reference(results[name].config.env,
                                                      hj_grids=settings.hj_grids)
         rows.append(table_row(name, results[name], references[name]))
     csv_path = _write_text(out / "results.csv", results_csv(rows))

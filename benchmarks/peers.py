@@ -10,7 +10,7 @@ layer of N = n_cells units, both fed the one-hot cell image.
 * A paper-style PyTorch loop (SI Algorithm 1): one episode at a time on the same Gymnasium
   adapter, 10 episodes per update, Monte-Carlo returns (discount 1), advantage Q - V, Adam
   1e-4 (actor) and 2e-4 (critic).
-* apnjax: the whole training loop (``apnjax.train.train``, paper and fast mode, rollout +
+* apnjax: the whole training loop (``apnjax.train``, paper and fast mode, rollout +
   update; live agent-steps; fast mode also with its default 256-unit critic), and its rollout
   alone (vmapped
   ``env.step`` + actor forward with the row-lookup first layer + sampling, no update),
@@ -51,7 +51,7 @@ from apnjax import agents
 from apnjax import config as train_config
 from apnjax import env as core
 from apnjax.gym import NavigationEnv
-from apnjax.train import train
+from apnjax.training import train
 
 ACTOR_HIDDEN = (250, 50)
 
@@ -282,7 +282,7 @@ def apnjax_rollout_batch(params: core.EnvParams, seeds: int, n_envs: int, n_step
 
 
 def apnjax_train(cfg, seeds: int, repeats: int) -> dict:
-    """Live agent-steps/s of ``apnjax.train.train`` (rollout + update), compile excluded.
+    """Live agent-steps/s of ``apnjax.train`` (rollout + update), compile excluded.
 
     The first call compiles; the timed calls reuse the compiled chunk (same static config).
     """

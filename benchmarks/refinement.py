@@ -23,7 +23,8 @@ import time
 import numpy as np
 
 import apnjax
-from apnjax import config, figures
+from apnjax import config
+from apnjax.optimal.reference import optimal_reference
 from apnjax.refinement import refine
 
 
@@ -39,7 +40,7 @@ def _level_env(name: str, coarsest: float, cell_factor: int, per_time: bool):
 
 def _row(result, seconds: float) -> str:
     env = result.config.env
-    optimum = figures.optimal_reference(env).time
+    optimum = optimal_reference(env).time
     evaluation = apnjax.evaluate(result)
     times = np.asarray(evaluation.reflown_time, dtype=float)
     gaps = (times[np.isfinite(times)] - optimum) / optimum

@@ -33,7 +33,7 @@ import jax
 import numpy as np
 
 from apnjax import config, make_train, preset
-from apnjax.train import train
+from apnjax.training import train
 
 _MEMORY_SHARE = 0.6  # of physical memory: the most a state may take to be run
 

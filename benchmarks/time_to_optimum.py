@@ -25,8 +25,8 @@ import jax
 import numpy as np
 
 from apnjax import config, optimal, preset
-from apnjax.evaluate import summarize
-from apnjax.train import train
+from apnjax.evaluation import summarize
+from apnjax.training import train
 
 RECIPE = dict(gae_lambda=1.0, n_updates=1600, final_lr_fraction=0.05)
 TIME_LIMIT = 420.0  # seconds: a bound on the timed run, not part of the recipe

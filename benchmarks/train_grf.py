@@ -24,7 +24,7 @@ import numpy as np
 
 import apnjax
 from apnjax import config, env, optimal
-from apnjax.evaluate import summarize
+from apnjax.evaluation import summarize
 
 
 def _speed(name: str, seeds: int, updates: int) -> None:

@@ -21,8 +21,8 @@ import math
 import time
 
 from apnjax import config, optimal, preset
-from apnjax.evaluate import format_summary, summarize
-from apnjax.train import train
+from apnjax.evaluation import format_summary, summarize
+from apnjax.training import train
 
 
 def _run(name: str, cfg: config.TrainConfig, seeds: int, reference: float,

@@ -7,16 +7,16 @@ on one, and checks them against each other here (the sharding is only visible in
 ``jax.distributed`` run on CPU; rank 0 pickles the host copy of the result to OUT.
 """
 
-import importlib
 import pickle
 import sys
 
 import jax
 from test_train import _fast, _host, _leaves_close, _paper
 
-from apnjax import sharding
-
-training = importlib.import_module("apnjax.train")
+from apnjax import (
+    sharding,
+    training,  # noqa: E402
+)
 
 
 def _devices_of(result) -> int:

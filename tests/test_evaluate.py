@@ -1,4 +1,3 @@
-import importlib
 
 import jax
 import jax.numpy as jnp
@@ -6,18 +5,15 @@ import numpy as np
 import pytest
 from test_train import OPTIMAL_TIME, SMALL, _fast
 
-from apnjax.agents import cells, networks
-
-# The package exports functions named like these modules: import the modules by name.
-training = importlib.import_module("apnjax.train")
-evaluation = importlib.import_module("apnjax.evaluate")
+from apnjax import evaluation, training
+from apnjax.agents import cell_batch, networks
 
 CFG = _fast()
 
 
 def _policy_heading(action, seed=0):
     """Actor variables whose greedy action is ``action`` in every cell (by the output bias)."""
-    nets = cells.networks_for(CFG)
+    nets = cell_batch.networks_for(CFG)
     variables = nets.actor.init(jax.random.key(seed), jnp.int32(0))
     params = dict(variables["params"])
     params["logits"] = {**params["logits"], "bias": jnp.zeros(8).at[action].set(50.0)}

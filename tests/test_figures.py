@@ -14,11 +14,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from apnjax import analysis, fields, figures, optimal, plot, preset, storage  # noqa: E402
 from apnjax import env as environment  # noqa: E402
-from apnjax import fields, figures, io, optimal, plot, preset  # noqa: E402
 from apnjax.baselines import planners, qlearning  # noqa: E402
+from apnjax.optimal.reference import Reference, optimal_reference  # noqa: E402
 from apnjax.reproduce import Settings, training_config  # noqa: E402
-from apnjax.train import train  # noqa: E402
+from apnjax.training import train  # noqa: E402
 
 # Two updates of the paper's A2C (the mode that compiles fastest): the figures need results
 # of the right shapes, not good ones. reproduce's tests train with the same settings, so one
@@ -71,16 +72,16 @@ def runs(tmp_path_factory):
     """A runs directory with linear-I and linear-II (one compiled training program)."""
     runs_dir = tmp_path_factory.mktemp("runs")
     for name in ("linear-I", "linear-II"):
-        figures.save_result(tiny_result(name, arriving=True), runs_dir, name)
+        storage.save_result(tiny_result(name, arriving=True), runs_dir, name)
     return runs_dir
 
 
 @pytest.fixture(scope="module")
 def more_runs(runs):
     """``runs`` plus shear-II, grf2-I and grf2-II (two more programs to compile)."""
-    figures.save_result(tiny_result("shear-II", arriving=True), runs, "shear-II")
+    storage.save_result(tiny_result("shear-II", arriving=True), runs, "shear-II")
     for name in ("grf2-I", "grf2-II"):
-        figures.save_result(tiny_result(name), runs, name)
+        storage.save_result(tiny_result(name), runs, name)
     return runs
 
 
@@ -95,7 +96,7 @@ def _lines(ax, style):
 
 
 def test_fig3a_draws_policy_map_best_path_and_dashed_exact_optimum(runs):
-    result = figures.load_result(runs, "linear-I")
+    result = storage.load_result(runs, "linear-I")
     env_params = result.config.env
     figure = figures.fig3a(runs)
     (ax,) = _main_axes(figure)
@@ -111,12 +112,12 @@ def test_fig3a_draws_policy_map_best_path_and_dashed_exact_optimum(runs):
     assert f"T = {float(result.arrival_time[seed]):.3f}" in learned.get_label()
     # The background is the best seed's greedy heading in every cell, cells as in apnjax.env.
     image = ax.get_images()[0].get_array()
-    np.testing.assert_allclose(image.T, np.mod(figures.policy_headings(result, seed), 2 * np.pi))
+    np.testing.assert_allclose(image.T, np.mod(analysis.policy_headings(result, seed), 2 * np.pi))
     plt.close(figure)
 
 
 def test_policy_and_value_maps_are_the_networks_on_every_cell(runs):
-    result = figures.load_result(runs, "linear-I")
+    result = storage.load_result(runs, "linear-I")
     cfg = result.config
     from apnjax.agents import networks
 
@@ -125,11 +126,11 @@ def test_policy_and_value_maps_are_the_networks_on_every_cell(runs):
     cell = 7 * cfg.env.resolution[1] + 3  # cell (i_x, i_y) = (7, 3)
     params = jax.tree.map(lambda leaf: leaf[seed], result.state.actor.params)
     action = int(jnp.argmax(actor.apply(params, jnp.int32(cell))))
-    headings = figures.policy_headings(result, seed)
+    headings = analysis.policy_headings(result, seed)
     assert headings.shape == cfg.env.resolution
     assert headings[7, 3] == pytest.approx(2 * np.pi * action / cfg.env.n_headings)
     critic_params = jax.tree.map(lambda leaf: leaf[seed], result.state.critic.params)
-    values = figures.critic_values(result, seed)
+    values = analysis.critic_values(result, seed)
     assert values[7, 3] == pytest.approx(float(critic.apply(critic_params, jnp.int32(cell))),
                                          rel=1e-5)
 
@@ -138,17 +139,17 @@ def test_policy_and_value_maps_are_the_networks_on_every_cell(runs):
 def test_fig3e_draws_both_grf_presets_over_the_potential_with_the_given_reference(more_runs):
     runs = more_runs
     path = np.array([[2.0, 2.0], [5.0, 4.0], [8.0, 7.9]])
-    given = figures.Reference("certified", 9.5, path, True, 9.5, ((0.04, 9.6),), "given")
+    given = Reference("certified", 9.5, path, True, 9.5, ((0.04, 9.6),), "given")
     references = {"grf2-I": given, "grf2-II": given._replace(path=path[::-1])}
     figure = figures.fig3e(runs, references=references)
     axes = _main_axes(figure)
     assert [ax.get_title() for ax in axes] == ["grf2-I", "grf2-II"]
     for ax, name in zip(axes, ("grf2-I", "grf2-II"), strict=True):
-        result = figures.load_result(runs, name)
+        result = storage.load_result(runs, name)
         (dashed,) = _lines(ax, "--")
         np.testing.assert_allclose(dashed.get_xydata(), references[name].path)
         (learned,) = _lines(ax, "-")
-        seed = figures.best_seed(result)
+        seed = analysis.best_seed(result)
         np.testing.assert_allclose(learned.get_xydata()[0], result.config.env.start)
         assert len(learned.get_xydata()) == int(result.greedy.length[seed]) + 1
         # The background is the potential U sampled over the domain.
@@ -166,7 +167,7 @@ def test_fig_e1_draws_every_reaching_seed_their_average_and_a_degenerate_pair(mo
     axes = _main_axes(figure)
     assert len(axes) == 2
     for ax, name in zip(axes, ("linear-II", "shear-II"), strict=True):
-        result = figures.load_result(runs, name)
+        result = storage.load_result(runs, name)
         reached = np.asarray(result.reached)
         assert reached.sum() >= 1  # the snapped optimum arrives
         shown = int(reached.sum())
@@ -174,7 +175,7 @@ def test_fig_e1_draws_every_reaching_seed_their_average_and_a_degenerate_pair(mo
         average = [line for line in solid if line.get_label().startswith("average")]
         assert len(average) == 1 and average[0].get_label() == f"average of {shown}"
         assert len(solid) == shown + 1
-        pair = figures.degenerate_pair(result)
+        pair = analysis.degenerate_pair(result)
         coloured = [line for line in solid if line.get_color() != "0.6" and line not in average]
         assert len(coloured) == len(pair)
         env_params = result.config.env
@@ -183,8 +184,8 @@ def test_fig_e1_draws_every_reaching_seed_their_average_and_a_degenerate_pair(mo
         (dashed,) = _lines(ax, "--")
         np.testing.assert_allclose(dashed.get_xydata(), reference.path)
         image = ax.get_images()[0].get_array()
-        seed = pair[0] if pair else figures.best_seed(result)
-        np.testing.assert_allclose(image.T, figures.critic_values(result, seed), rtol=1e-6)
+        seed = pair[0] if pair else analysis.best_seed(result)
+        np.testing.assert_allclose(image.T, analysis.critic_values(result, seed), rtol=1e-6)
     plt.close(figure)
 
 
@@ -199,9 +200,9 @@ def test_degenerate_pair_picks_equal_step_counts_that_differ_most():
         greedy = Greedy
         reached = np.array([True, True, True, True])
 
-    assert figures.degenerate_pair(Result) == (0, 2)  # seed 3 has another step count
+    assert analysis.degenerate_pair(Result) == (0, 2)  # seed 3 has another step count
     Result.reached = np.array([True, False, False, True])
-    assert figures.degenerate_pair(Result) == ()
+    assert analysis.degenerate_pair(Result) == ()
 
 
 def test_fig_d1_planner_paths_and_qlearning_seed_paths():
@@ -232,13 +233,13 @@ def test_fig_d1_planner_paths_and_qlearning_seed_paths():
 
 def test_optimal_reference_exact_for_flows_and_certified_for_other_fields():
     linear = preset("linear-I").env
-    reference = figures.optimal_reference(linear)
+    reference = optimal_reference(linear)
     assert reference.method == "exact" and reference.certified
     assert reference.time == pytest.approx(
         optimal.exact(linear.field, linear.start, linear.target, radius=0.1).time)
     # A field without a closed form goes to the certified (flown) optimum of several methods.
     still = dataclasses.replace(linear, field=fields.from_callable(jnp.zeros_like))
-    reference = figures.optimal_reference(still, hj_grids=(21, 31))
+    reference = optimal_reference(still, hj_grids=(21, 31))
     assert reference.method == "certified" and reference.certified and reference.converged
     assert reference.time == reference.flown_time
     assert len(reference.grids) >= 2 and "graph by lattice spacing" in reference.note
@@ -265,23 +266,23 @@ def test_write_figure_writes_png_and_pdf_atomically(tmp_path):
 def test_missing_corrupt_and_foreign_results_name_the_path(tmp_path, runs):
     with pytest.raises(ValueError, match=r"no training result for linear-I at .*result\.pkl"):
         figures.fig3a(tmp_path)
-    corrupt = figures.result_path(tmp_path, "linear-I")
+    corrupt = storage.result_path(tmp_path, "linear-I")
     corrupt.parent.mkdir(parents=True)
     corrupt.write_bytes(b"\x80\x05 this is not a pickle")
     with pytest.raises(ValueError, match=str(corrupt)):
         figures.fig3a(tmp_path)
     corrupt.write_bytes(pickle.dumps({"something": "else"}))
     with pytest.raises(ValueError, match=str(corrupt)):
-        figures.load_result(tmp_path, "linear-I")
+        storage.load_result(tmp_path, "linear-I")
     # A good result round-trips.
-    loaded = figures.load_result(runs, "linear-I")
-    assert isinstance(loaded, type(io.load(figures.result_path(runs, "linear-I"))))
+    loaded = storage.load_result(runs, "linear-I")
+    assert isinstance(loaded, type(storage.load(storage.result_path(runs, "linear-I"))))
 
 
 def test_unknown_names_are_rejected(runs):
     with pytest.raises(ValueError, match="unknown figure 'fig9'"):
         figures.figure("fig9", runs)
     with pytest.raises(ValueError, match="unknown preset 'linear-III'"):
-        figures.result_path(runs, "linear-III")
+        storage.result_path(runs, "linear-III")
     with pytest.raises(ValueError, match="hj_grids"):
-        figures.optimal_reference(preset("grf2-I").env, hj_grids=())
+        optimal_reference(preset("grf2-I").env, hj_grids=())

@@ -1,5 +1,4 @@
 import dataclasses
-import importlib
 import os
 import pickle
 
@@ -9,10 +8,7 @@ import numpy as np
 import pytest
 from test_train import _fast, _host, _leaves_equal
 
-from apnjax import fields, io
-
-# The package exports functions named like these modules: import the modules by name.
-training = importlib.import_module("apnjax.train")
+from apnjax import fields, storage, training
 
 
 @pytest.fixture(scope="module")
@@ -22,8 +18,8 @@ def result():
 
 def test_load_gives_back_the_result_bit_for_bit(result, tmp_path):
     path = tmp_path / "run.apnjax"
-    io.save(result, path)
-    loaded = io.load(path)
+    storage.save(result, path)
+    loaded = storage.load(path)
     assert isinstance(loaded, training.TrainResult)
     _leaves_equal(_host((result.state, result.curves, result.greedy)),
                   _host((loaded.state, loaded.curves, loaded.greedy)))
@@ -37,8 +33,8 @@ def test_load_gives_back_the_result_bit_for_bit(result, tmp_path):
 
 def test_resume_from_a_saved_run_equals_the_uninterrupted_run(result, tmp_path):
     part = training.train(_fast(), seeds=2, progress=False, stop_after=2)
-    io.save(part, tmp_path / "part.apnjax")
-    finished = training.resume(io.load(tmp_path / "part.apnjax"), progress=False)
+    storage.save(part, tmp_path / "part.apnjax")
+    finished = training.resume(storage.load(tmp_path / "part.apnjax"), progress=False)
     assert len(finished.wall_seconds) == 2 and np.all(np.diff(finished.wall_seconds) > 0)
     _leaves_equal(_host((finished.state, finished.curves, finished.greedy)),
                   _host((result.state, result.curves, result.greedy)))
@@ -46,8 +42,8 @@ def test_resume_from_a_saved_run_equals_the_uninterrupted_run(result, tmp_path):
 
 def test_save_is_atomic_and_a_failed_save_keeps_the_old_file(result, tmp_path):
     path = tmp_path / "run.apnjax"
-    io.save(result, path)
-    io.save(result, path)  # replacing an existing file
+    storage.save(result, path)
+    storage.save(result, path)  # replacing an existing file
     before = path.read_bytes()
     # A field made of a local function cannot be pickled: the save fails half-way.
     local = fields.from_callable(lambda r: jnp.zeros_like(r))
@@ -55,7 +51,7 @@ def test_save_is_atomic_and_a_failed_save_keeps_the_old_file(result, tmp_path):
         config=dataclasses.replace(result.config,
                                    env=dataclasses.replace(result.config.env, field=local)))
     with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
-        io.save(unpicklable, path)
+        storage.save(unpicklable, path)
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["run.apnjax"]
 
@@ -64,9 +60,9 @@ def test_load_and_save_reject_what_they_do_not_know(result, tmp_path):
     other = tmp_path / "other.pickle"
     other.write_bytes(pickle.dumps({"hello": 1}))
     with pytest.raises(ValueError, match="not an apnjax training result"):
-        io.load(other)
+        storage.load(other)
     with pytest.raises(TypeError, match="TrainResult"):
-        io.save({"params": np.zeros(3)}, tmp_path / "x")
+        storage.save({"params": np.zeros(3)}, tmp_path / "x")
 
 
 def test_a_result_with_a_gridded_field_round_trips(tmp_path):
@@ -77,8 +73,8 @@ def test_a_result_with_a_gridded_field_round_trips(tmp_path):
     cfg = dataclasses.replace(base, env=dataclasses.replace(base.env, field=field))
     result = training.train(cfg, seeds=1, progress=False)
     path = tmp_path / "grid.apnjax"
-    io.save(result, path)
-    loaded = io.load(path)
+    storage.save(result, path)
+    loaded = storage.load(path)
     assert isinstance(loaded.config.env.field, fields.GridField)
     np.testing.assert_array_equal(loaded.config.env.field.values, field.values)
     _leaves_equal(_host(result.state), _host(loaded.state))

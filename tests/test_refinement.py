@@ -10,7 +10,7 @@ from test_train import SMALL, _fast, _paper
 
 import apnjax
 from apnjax import env
-from apnjax.agents import cells
+from apnjax.agents import cell_batch
 from apnjax.refinement import parent_cells, prolong, refined_env
 
 
@@ -29,9 +29,9 @@ def test_every_fine_cell_maps_to_the_coarse_cell_that_holds_it():
 
 def test_prolonged_networks_compute_the_coarse_networks_on_every_fine_cell():
     cfg = _fast()
-    nets = cells.networks_for(cfg)
+    nets = cell_batch.networks_for(cfg)
     fine_cfg = dataclasses.replace(cfg, env=refined_env(cfg.env, 3))
-    fine_nets = cells.networks_for(fine_cfg)
+    fine_nets = cell_batch.networks_for(fine_cfg)
     parents = parent_cells(cfg.env, fine_cfg.env)
     for coarse, fine_module in ((nets.actor, fine_nets.actor), (nets.critic, fine_nets.critic)):
         variables = coarse.init(jax.random.key(1), jnp.int32(0))

@@ -13,9 +13,9 @@ import pytest  # noqa: E402
 from scipy.integrate import quad  # noqa: E402
 from test_figures import TINY, tiny_result  # noqa: E402
 
-from apnjax import PRESETS, fields, figures, optimal, preset  # noqa: E402
+from apnjax import PRESETS, fields, figures, optimal, preset, storage  # noqa: E402
 from apnjax.baselines import planners  # noqa: E402
-from apnjax.evaluate import refly  # noqa: E402
+from apnjax.evaluation import refly  # noqa: E402
 from apnjax.reproduce import Row, reproduce, straight_line_time  # noqa: E402
 
 
@@ -41,7 +41,7 @@ def test_table_gaps_come_from_the_saved_results_and_the_exact_optimum(tmp_path):
     names = ("linear-I", "linear-II")  # one compiled training program, shared with test_figures
     runs_dir = tmp_path / "runs"
     for name in names:
-        figures.save_result(tiny_result(name, arriving=True), runs_dir, name)
+        storage.save_result(tiny_result(name, arriving=True), runs_dir, name)
     out = reproduce(tmp_path, presets=names, settings=TINY, progress=False,
                     figure_names=("fig3a", "fig3b"))
     assert out.trained == []  # the saved results were used
@@ -49,7 +49,7 @@ def test_table_gaps_come_from_the_saved_results_and_the_exact_optimum(tmp_path):
     assert list(rows[0]) == list(Row._fields)
     assert [row["preset"] for row in rows] == list(names)
     for row in rows:
-        result = figures.load_result(runs_dir, row["preset"])
+        result = storage.load_result(runs_dir, row["preset"])
         env_params = result.config.env
         times = np.asarray(refly(result.greedy, env_params).arrival_time, dtype=np.float64)
         np.testing.assert_allclose(times, result.arrival_time, rtol=1e-5)  # resolved: agree
@@ -76,7 +76,7 @@ def test_table_gaps_come_from_the_saved_results_and_the_exact_optimum(tmp_path):
 
 
 def test_corrupt_result_is_a_value_error_naming_its_path(tmp_path):
-    corrupt = figures.result_path(tmp_path / "runs", "linear-I")
+    corrupt = storage.result_path(tmp_path / "runs", "linear-I")
     corrupt.parent.mkdir(parents=True)
     corrupt.write_bytes(b"truncated")
     with pytest.raises(ValueError, match=str(corrupt)):
@@ -105,7 +105,7 @@ def test_reproduce_all_eight_presets_from_scratch(tmp_path):
     rows = _rows(out.results_csv)
     assert len(rows) == 8 and [row["preset"] for row in rows] == list(PRESETS)
     for row in rows:
-        result = figures.load_result(out.runs_dir, row["preset"])
+        result = storage.load_result(out.runs_dir, row["preset"])
         assert int(row["seeds"]) == TINY.seeds
         times = np.asarray(refly(result.greedy, result.config.env).arrival_time)
         assert int(row["reached"]) == int(np.isfinite(times).sum())

@@ -1,5 +1,4 @@
 import dataclasses
-import importlib
 
 import jax
 import jax.monitoring
@@ -7,12 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apnjax import config, env, fields, preset
-from apnjax.agents import cells, networks, optimiser, returns, rollouts
+from apnjax import config, env, fields, preset, training
+from apnjax.agents import cell_batch, networks, optimiser, returns, rollouts
 from apnjax.env import EnvParams
-
-# The package exports functions named like these modules: import the modules by name.
-training = importlib.import_module("apnjax.train")
 
 # No flow, 13 x 13 cells of 0.1, eight headings: the fastest path is the diagonal heading
 # (action 1, 45 deg) from (0.45, 0.45) into the ball of radius 0.15 around (0.85, 0.85),
@@ -95,7 +91,7 @@ def _random_variables(module, key):
 
 
 def _nets_and_params(cfg, seed=0):
-    nets = cells.networks_for(cfg)
+    nets = cell_batch.networks_for(cfg)
     keys = jax.random.split(jax.random.key(seed), 2)
     return nets, _random_variables(nets.actor, keys[0]), _random_variables(nets.critic, keys[1])
 
@@ -130,7 +126,7 @@ def test_paper_loss_by_hand_ignores_steps_after_the_end():
     @jax.jit
     def gradients(episodes):
         batch = rollouts.paper_batch(episodes, nets.critic, critic_params, cfg)
-        return cells.cell_gradients(nets, actor_params, critic_params, batch, cfg)
+        return cell_batch.cell_gradients(nets, actor_params, critic_params, batch, cfg)
 
     for garbage in (8, 150):
         grads = gradients(episodes(garbage))
@@ -176,7 +172,7 @@ def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
     @jax.jit
     def gradients(trans, last_obs):
         batch = rollouts.fast_batch(trans, last_obs, nets.critic, critic_params, cfg)
-        return cells.cell_gradients(nets, actor_params, critic_params, batch, cfg)
+        return cell_batch.cell_gradients(nets, actor_params, critic_params, batch, cfg)
 
     _leaves_close(gradients(trans, last_obs), expected, rtol=1e-4, atol=1e-6)
 

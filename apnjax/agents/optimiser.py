@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from apnjax.agents import networks
-from apnjax.agents.cells import (
+from apnjax.agents.cell_batch import (
     CellBatch,
     Networks,
     both,

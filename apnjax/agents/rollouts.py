@@ -3,7 +3,7 @@
 Paper mode runs ``episodes_per_update`` complete episodes in ``paper_slots`` slots (a slot
 whose episode ends starts the next one, so few simulated steps are dead) and takes
 Monte-Carlo returns; fast mode steps ``n_envs`` auto-resetting episodes ``n_steps`` times and
-takes GAE. Either way the samples end up summed per cell in a ``cells.CellBatch``.
+takes GAE. Either way the samples end up summed per cell in a ``cell_batch.CellBatch``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from apnjax import env as environment
-from apnjax.agents import cells, networks, returns
+from apnjax.agents import cell_batch, networks, returns
 
 if TYPE_CHECKING:  # agents sit above the config layer: they only read its fields
     from apnjax.config import TrainConfig
@@ -100,7 +100,7 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
     step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
 
     def keep_going(carry):
-        return cells.loop_count((carry["finished"] < episodes).astype(jnp.int32), axes) > 0
+        return cell_batch.loop_count((carry["finished"] < episodes).astype(jnp.int32), axes) > 0
 
     def body(carry):
         key, action_key = jax.random.split(carry["key"])
@@ -120,11 +120,11 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
         chosen = jnp.clip(episode, 0, episodes - 1)
         start_obs, start_state = starts_obs[chosen], jax.tree.map(lambda x: x[chosen],
                                                                    starts_state)
+        obs, state = environment.auto_reset(restart, (start_obs, start_state), (obs, state))
         return dict(
             key=key,
-            state=jax.tree.map(lambda s, n: jnp.where(_rows(restart, n), s, n),
-                               start_state, state),
-            obs=jnp.where(restart, start_obs, obs),
+            state=state,
+            obs=obs,
             episode=episode,
             t=jnp.where(restart, 0, t + 1),
             started=jnp.minimum(carry["started"] + jnp.sum(done), episodes),
@@ -152,12 +152,8 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
                     carry["arrived"], carry["iterations"])
 
 
-def _rows(mask: Array, like: Array) -> Array:
-    return mask.reshape(mask.shape + (1,) * (like.ndim - mask.ndim))
-
-
 def paper_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg: TrainConfig,
-                axes=None) -> cells.CellBatch:
+                axes=None) -> cell_batch.CellBatch:
     """The paper's update targets, summed per cell.
 
     Q is the discounted return to go, A = Q - V(s); the policy loss
@@ -172,18 +168,18 @@ def paper_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg:
         axes: vmap axis names shared by the seeds, or None.
 
     Returns:
-        The ``cells.CellBatch``.
+        The ``cell_batch.CellBatch``.
     """
     n_episodes, max_steps = episodes.cells.shape
     live = jnp.arange(max_steps) < episodes.lengths[:, None]
-    index = cells.index_cells(episodes.cells, live, cfg)
-    values_of = cells.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
+    index = cell_batch.index_cells(episodes.cells, live, cfg)
+    values_of = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
     returns_to_go = returns.discounted_returns(episodes.rewards, live, cfg.discount)
     actor_weight = jnp.full(live.shape, 1.0 / n_episodes)
     value_weight = jnp.broadcast_to(
         1.0 / (n_episodes * jnp.maximum(episodes.lengths, 1)[:, None]), live.shape
     )
-    return cells.aggregate(index, episodes.actions, live, actor_weight,
+    return cell_batch.aggregate(index, episodes.actions, live, actor_weight,
                            returns_to_go - values_of, value_weight, returns_to_go, None,
                            cfg.env.n_headings)
 
@@ -257,16 +253,15 @@ def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
                               jnp.where(done, state.step, 0), done & info["arrived"])
         start_obs, start_state = _episode_starts(jax.random.fold_in(step_key, 1), cfg,
                                                  cfg.n_envs)
-        state = jax.tree.map(lambda s, n: jnp.where(_rows(done, n), s, n), start_state, state)
-        pool = EnvPool(state, jnp.where(done, start_obs, obs),
-                       jnp.where(done, 0.0, episode_return))
+        obs, state = environment.auto_reset(done, (start_obs, start_state), (obs, state))
+        pool = EnvPool(state, obs, jnp.where(done, 0.0, episode_return))
         return pool, record
 
     return lax.scan(one_step, pool, jax.random.split(key, cfg.n_steps))
 
 
 def fast_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, critic_params,
-               cfg: TrainConfig, axes=None) -> cells.CellBatch:
+               cfg: TrainConfig, axes=None) -> cell_batch.CellBatch:
     """Fast mode's PPO targets (GAE advantages, value targets), summed per cell.
 
     Every sample gets the weight 1/(n_steps n_envs) in the policy, entropy and value losses.
@@ -279,17 +274,17 @@ def fast_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, cri
         axes: vmap axis names shared by the seeds, or None.
 
     Returns:
-        The ``cells.CellBatch``.
+        The ``cell_batch.CellBatch``.
     """
     observed = jnp.concatenate([trans.obs, last_obs[None]])
-    index = cells.index_cells(observed, jnp.ones(observed.shape, bool), cfg)
-    values = cells.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
+    index = cell_batch.index_cells(observed, jnp.ones(observed.shape, bool), cfg)
+    values = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
     advantages, targets = returns.gae(trans.rewards, values[:-1], values[1:], trans.dones,
                                       cfg.discount, cfg.gae_lambda)
     if cfg.normalize_advantages:
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
     weight = jnp.full(advantages.shape, 1.0 / advantages.size)
-    return cells.aggregate(index._replace(inverse=index.inverse[:-1]), trans.actions,
+    return cell_batch.aggregate(index._replace(inverse=index.inverse[:-1]), trans.actions,
                            jnp.ones(advantages.shape, bool), weight, advantages, weight,
                            targets, trans.log_probs, cfg.env.n_headings)
 

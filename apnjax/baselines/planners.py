@@ -263,7 +263,8 @@ def _fly(field, waypoints, normals, n_waypoints, start, v0, dt, target_radius, m
         last = index == n_waypoints - 1
         waypoint = waypoints[index]
         direction = _steer(field, position, waypoint, v0)
-        moved = dynamics.rk4_step(field, position, direction, v0, dt)
+        moved, _, entered, entry_fraction, entry = dynamics.move_into_ball(
+            field, position, direction, v0, dt, waypoint, target_radius)
         # Passing the line through the waypoint normal to the path cannot be missed, unlike a
         # small ball that a sideways drift may skirt; a particle already past it moves on.
         segment = normals[index]
@@ -272,13 +273,6 @@ def _fly(field, waypoints, normals, n_waypoints, start, v0, dt, target_radius, m
         crossed = (before >= 0.0) | (after >= 0.0)
         crossing = jnp.where(
             before >= 0.0, 0.0, jnp.clip(before / jnp.minimum(before - after, -1e-30), 0.0, 1.0)
-        )
-        velocities = (
-            dynamics.velocity(field, position, direction, v0),
-            dynamics.velocity(field, moved, direction, v0),
-        )
-        entered, entry_fraction, entry = dynamics.first_entry(
-            position, moved, waypoint, target_radius, velocities, dt
         )
         fraction = jnp.where(crossed, crossing, 1.0)
         use_ball = entered & last & (entry_fraction <= fraction)

@@ -160,9 +160,7 @@ def make_train(
             bootstrap = jnp.where(terminated, 0.0, discount * jnp.max(q[next_obs]))
             q = q.at[obs, action].add(learning_rate * (reward + bootstrap - q[obs, action]))
             done = terminated | truncated
-            fresh_obs, fresh_state = env.reset(step_key, params)
-            obs = jnp.where(done, fresh_obs, next_obs)
-            state = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh_state, next_state)
+            obs, state = env.auto_reset(done, env.reset(step_key, params), (next_obs, next_state))
             episodes = episodes + done.astype(jnp.int32)
             arrivals = arrivals + info["arrived"].astype(jnp.int32)
             return (q, obs, state, key, episodes, arrivals), None

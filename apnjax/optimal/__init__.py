@@ -4,9 +4,9 @@ a certified (flown) optimum from several methods, and the optimality gap of a pa
 ``hj`` needs the ``hj-reachability`` package, imported only when ``hj`` runs.
 """
 
-from apnjax.optimal.certified import CertifiedSolution, certified
+from apnjax.optimal.certification import CertifiedSolution, certified
 from apnjax.optimal.gap import OptimalityGap, optimality_gap
-from apnjax.optimal.hj import ACCURACIES, HJSolution, hj
+from apnjax.optimal.hamilton_jacobi import ACCURACIES, HJSolution, hj
 from apnjax.optimal.zermelo import ExactSolution, exact
 
 __all__ = [

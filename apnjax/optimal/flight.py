@@ -106,7 +106,8 @@ def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0
         # order.
         n, e, b = control(r, k)
         n, _, _ = control(r + 0.5 * h * dynamics.velocity(field, r, n, v0), k)
-        r1 = dynamics.rk4_step(field, r, n, v0, h)
+        u0 = dynamics.velocity(field, r, n, v0)
+        r1 = dynamics.rk4_step(field, r, n, v0, h, u0)
         last = k == n_segments - 1
         before, after = jnp.dot(r - b, e), jnp.dot(r1 - b, e)
         passes = (~last) & (after >= 0.0)
@@ -115,9 +116,8 @@ def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0
         )
         # A waypoint passed within the substep ends the substep there.
         h_taken = fraction * h
-        r1 = jnp.where(passes, dynamics.rk4_step(field, r, n, v0, h_taken), r1)
-        velocities = (dynamics.velocity(field, r, n, v0), dynamics.velocity(field, r1, n, v0))
-        hit, entry, point = dynamics.first_entry(r, r1, center, radius, velocities, h_taken)
+        r1, _, hit, entry, point = dynamics.move_into_ball(field, r, n, v0, h_taken, center,
+                                                           radius, u0)
         live = ~done
         new_r = jnp.where(hit, point, r1)
         full = live & ~hit & ~passes
@@ -191,9 +191,7 @@ def _fly_headings(field, psi, total_time, start, lower, upper, center, radius, v
 
     def one_step(carry, n):
         r, time, done, arrived = carry
-        r1 = dynamics.rk4_step(field, r, n, v0, h)
-        velocities = (dynamics.velocity(field, r, n, v0), dynamics.velocity(field, r1, n, v0))
-        hit, entry, point = dynamics.first_entry(r, r1, center, radius, velocities, h)
+        r1, _, hit, entry, point = dynamics.move_into_ball(field, r, n, v0, h, center, radius)
         live = ~done
         new_r = jnp.where(hit, point, r1)
         out = _outside(new_r, lower, upper) & ~hit

@@ -24,11 +24,11 @@ import numpy as np
 
 from apnjax import _checks
 from apnjax import env as environment
-from apnjax.agents import cells, networks
+from apnjax.agents import cell_batch, networks
 from apnjax.config import TrainConfig, as_config
 from apnjax.env import Trajectory
 from apnjax.optimal.gap import optimality_gap
-from apnjax.train import TrainResult
+from apnjax.training import TrainResult
 
 Array = jax.Array
 
@@ -71,7 +71,7 @@ class Evaluation(NamedTuple):
 
 @functools.partial(jax.jit, static_argnames="batch_ndim")
 def _greedy(params, cfg: TrainConfig, batch_ndim: int) -> Trajectory:
-    actor = cells.networks_for(cfg).actor
+    actor = cell_batch.networks_for(cfg).actor
 
     def one(variables):
         return networks.greedy_rollout(actor, variables, cfg.env)

@@ -1,4 +1,4 @@
-"""Saving and loading training results.
+"""Saving and loading training results, alone or in a runs directory.
 
 ``save(result, path)`` writes the whole ``TrainResult`` -- parameters, optimiser states, the
 PRNG keys, the config and the curves -- so that ``load(path)`` gives back the same arrays bit
@@ -23,6 +23,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from apnjax.presets import PRESETS
 from apnjax.sharding import is_key
 
 _FORMAT = "apnjax.TrainResult"
@@ -107,7 +108,7 @@ def save(result, path) -> None:
         TypeError: ``result`` is not a ``TrainResult``.
         ValueError: the file cannot be written.
     """
-    from apnjax.train import TrainResult
+    from apnjax.training import TrainResult
 
     if not isinstance(result, TrainResult):
         raise TypeError(f"save expects an apnjax TrainResult, got {type(result).__name__}")
@@ -146,3 +147,56 @@ def load(path):
         )
     return jax.tree.map(_to_device, payload["result"],
                         is_leaf=lambda x: isinstance(x, (_KeyData, _DeviceArray)))
+
+
+# A runs directory holds one sub-directory per preset, named as the preset.
+RESULT_FILE = "result.pkl"
+
+
+def result_path(runs_dir, name: str) -> Path:
+    """Where the training result of preset ``name`` lives in a runs directory.
+
+    Raises:
+        ValueError: ``name`` is not a preset.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return Path(runs_dir) / name / RESULT_FILE
+
+
+def save_result(result, runs_dir, name: str) -> Path:
+    """Saves a ``TrainResult`` as preset ``name``'s result in ``runs_dir`` (atomically).
+
+    Returns:
+        The path of the written file.
+
+    Raises:
+        ValueError: unknown preset, or a directory that cannot be created or written.
+    """
+    path = result_path(runs_dir, name)
+    save(result, path)  # makes the folders; raises ValueError naming an unwritable path
+    return path
+
+
+def load_result(runs_dir, name: str):
+    """Reads preset ``name``'s ``TrainResult`` from a runs directory.
+
+    Raises:
+        ValueError: unknown preset, no result file, or a file that is not a readable apnjax
+            training result (the message names the path).
+    """
+    path = result_path(runs_dir, name)
+    if not path.is_file():
+        raise ValueError(
+            f"no training result for {name} at {path}: train it first "
+            f"(apnjax train {name} --out {runs_dir})"
+        )
+    try:
+        result = load(path)
+    # Unpickling a damaged file can fail in many ways (EOFError, UnpicklingError, ...):
+    # whatever it is, the message names the file.
+    except Exception as error:
+        raise ValueError(f"{path} is not a readable apnjax training result: {error}") from error
+    if not hasattr(result, "greedy") or not hasattr(result, "config"):
+        raise ValueError(f"{path} is not a readable apnjax training result")
+    return result

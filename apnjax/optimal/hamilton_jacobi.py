@@ -182,12 +182,8 @@ def _fly(field, descent, lower, spacing, upper, start, center, radius, v0, h, n_
     def one_step(carry, _):
         r, done, time, steps, arrived = carry
         direction = feedback(r)
-        r1 = dynamics.rk4_step(field, r, direction, v0, h)
-        velocities = (
-            dynamics.velocity(field, r, direction, v0),
-            dynamics.velocity(field, r1, direction, v0),
-        )
-        hit, fraction, point = dynamics.first_entry(r, r1, center, radius, velocities, h)
+        r1, _, hit, fraction, point = dynamics.move_into_ball(field, r, direction, v0, h, center,
+                                                              radius)
         outside = jnp.any((r1 < lower) | (r1 > upper))
         live = ~done
         new_r = jnp.where(hit, point, r1)

@@ -33,7 +33,7 @@ from apnjax import _checks
 from apnjax.fields import Field, LinearFlow, ShearFlow
 from apnjax.optimal import flight as flights
 from apnjax.optimal import lattice, transcription
-from apnjax.optimal.hj import _domain_box
+from apnjax.optimal.hamilton_jacobi import _domain_box
 
 METHODS = ("graph", "transcription", "hj", "exact")
 AGREEMENT = 5e-3  # two methods agree when their flown times are this close (relative)
@@ -223,7 +223,7 @@ def certified(
 
     if "hj" in methods:
         try:
-            from apnjax.optimal.hj import hj
+            from apnjax.optimal.hamilton_jacobi import hj
         except ImportError as error:  # pragma: no cover - hj_reachability missing
             notes.append(f"hj: not run ({error})")
         else:

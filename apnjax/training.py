@@ -14,7 +14,7 @@ How an update works (both modes), module by module:
    complete episodes in ``paper_slots`` slots; fast mode: ``n_envs`` auto-resetting episodes
    stepped ``n_steps`` times) and turn the samples into advantages and value targets
    (``agents.returns``: Monte-Carlo returns, or GAE).
-2. ``agents.cells``: sum the samples per distinct cell (exactly equal to the per-sample loss)
+2. ``agents.cell_batch``: sum the samples per distinct cell (exactly equal to the per-sample loss)
    and take gradients chunk by chunk over ``row_chunk`` distinct cells.
 3. ``agents.optimiser``: one Adam step of both networks, dense or on the visited rows only.
 
@@ -37,7 +37,7 @@ from jax import lax
 
 from apnjax import env as environment
 from apnjax import sharding
-from apnjax.agents import cells, networks, optimiser, rollouts
+from apnjax.agents import cell_batch, networks, optimiser, rollouts
 from apnjax.config import SWEEPABLE, TrainConfig, as_config, replace
 
 Array = jax.Array
@@ -138,7 +138,7 @@ class TrainResult(NamedTuple):
         return self.greedy.arrival_time
 
 
-def _paper_update_batch(key, runner: RunnerState, nets: cells.Networks, cfg: TrainConfig,
+def _paper_update_batch(key, runner: RunnerState, nets: cell_batch.Networks, cfg: TrainConfig,
                         axes):
     episodes = rollouts.paper_rollout(key, nets.actor, runner.actor.params, cfg, axes)
     batch = rollouts.paper_batch(episodes, nets.critic, runner.critic.params, cfg, axes)
@@ -153,7 +153,7 @@ def _paper_update_batch(key, runner: RunnerState, nets: cells.Networks, cfg: Tra
     return batch, runner.pool, stats
 
 
-def _fast_update_batch(key, runner: RunnerState, nets: cells.Networks, cfg: TrainConfig,
+def _fast_update_batch(key, runner: RunnerState, nets: cell_batch.Networks, cfg: TrainConfig,
                        axes):
     pool, trans = rollouts.fast_rollout(key, runner.pool, nets.actor, runner.actor.params, cfg)
     batch = rollouts.fast_batch(trans, pool.obs, nets.critic, runner.critic.params, cfg, axes)
@@ -170,7 +170,7 @@ def _fast_update_batch(key, runner: RunnerState, nets: cells.Networks, cfg: Trai
 
 
 def _init(key: Array, cfg: TrainConfig) -> RunnerState:
-    nets = cells.networks_for(cfg)
+    nets = cell_batch.networks_for(cfg)
     key, actor_key, critic_key, pool_key = jax.random.split(key, 4)
     pool = rollouts.new_pool(pool_key, cfg) if cfg.mode == "fast" else None
     zero = jnp.int32(0)
@@ -180,7 +180,7 @@ def _init(key: Array, cfg: TrainConfig) -> RunnerState:
 
 
 def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
-    nets = cells.networks_for(cfg)
+    nets = cell_batch.networks_for(cfg)
     key, rollout_key = jax.random.split(runner.key)
     collect = _paper_update_batch if cfg.mode == "paper" else _fast_update_batch
     batch, pool, stats = collect(rollout_key, runner, nets, cfg, axes)
@@ -195,7 +195,7 @@ def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, U
 
 
 def _greedy(runner: RunnerState, cfg: TrainConfig) -> environment.Trajectory:
-    return networks.greedy_rollout(cells.networks_for(cfg).actor, runner.actor.params, cfg.env)
+    return networks.greedy_rollout(cell_batch.networks_for(cfg).actor, runner.actor.params, cfg.env)
 
 
 def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):
