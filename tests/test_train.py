@@ -4,6 +4,7 @@ import jax
 import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from apnjax import config, env, fields, preset, training
@@ -246,7 +247,8 @@ def test_lazy_rows_equal_dense_adam_when_every_row_is_visited(clip):
     lazy_states = two_steps(dataclasses.replace(dense, row_updates="lazy"))
     for d, z in zip(dense_states, lazy_states, strict=True):
         _leaves_close(d.params, z.params, rtol=1e-6, atol=1e-7)
-        np.testing.assert_allclose(z.table_moments[1], networks.table(d.adam.nu), rtol=1e-5)
+        dense_nu = optax.tree_utils.tree_get(d.opt_state, "nu")
+        np.testing.assert_allclose(z.table_moments.nu, networks.table(dense_nu), rtol=1e-5)
     if clip is not None:  # the clip acted (Adam's second step sees the gradients' ratio)
         unclipped = two_steps(dataclasses.replace(dense, max_grad_norm=None))
         assert not np.allclose(networks.table(unclipped[0].params),

@@ -1,10 +1,13 @@
-"""Adam on the networks: dense, as PyTorch would, or lazily on the visited table rows only.
+"""Adam on the networks through optax: dense, as PyTorch would, or lazily on the visited rows.
 
-``row_updates="dense"`` scatters the row gradients of a batch into a full gradient and runs
-optax's Adam on every parameter. ``"lazy"`` runs the same Adam on the visited rows only and
-on the shared (non-table) weights: an update then costs O(visited cells) instead of O(cells),
-but the moments of unvisited rows pause instead of decaying (so the two differ once some row
-is skipped; they agree while every row is visited).
+Both learning rates decay linearly (``optax.linear_schedule``) to ``final_lr_fraction`` of
+their start over the run's Adam steps, and each network's gradient is clipped to the global
+norm ``max_grad_norm``. ``row_updates="dense"`` scatters the row gradients of a batch into a
+full gradient and runs ``optax.chain(optax.clip_by_global_norm, optax.adam(schedule))`` on
+every parameter. ``"lazy"`` runs the same Adam on the shared (non-table) weights and
+``apnjax.agents.row_adam`` on the visited table rows only: an update then costs
+O(visited cells) instead of O(cells), but the moments of unvisited rows pause instead of
+decaying (so the two differ once some row is skipped; they agree while every row is visited).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from apnjax.agents.cell_batch import (
     chunk_gradients,
     over_chunks,
 )
+from apnjax.agents.row_adam import scale_by_row_adam
 
 if TYPE_CHECKING:  # agents sit above the config layer: they only read its fields
     from apnjax.config import TrainConfig
@@ -31,30 +35,64 @@ if TYPE_CHECKING:  # agents sit above the config layer: they only read its field
 Array = jax.Array
 
 
-_ADAM = optax.scale_by_adam()  # b1 0.9, b2 0.999, eps 1e-8: the defaults of optax and PyTorch
-
-
 class NetworkState(NamedTuple):
     """One network and its optimiser.
 
     Attributes:
         params: the flax variables.
-        adam: optax Adam state of all parameters (dense rows) or of all but the cell table
-            (lazy rows).
-        table_moments: lazy rows: (mu, nu), the Adam moments of the cell table; else None.
+        opt_state: the optax state of all parameters (dense rows) or of all but the cell
+            table (lazy rows).
+        table_moments: lazy rows: the ``row_adam.RowAdamState`` of the cell table; else None.
+        step: Adam steps taken (the learning-rate schedule's and the row Adam's count).
     """
 
     params: Any
-    adam: Any
+    opt_state: Any
     table_moments: Any
+    step: Array
 
 
-def _learning_rates(cfg: TrainConfig, count: Array) -> tuple[Array, Array]:
-    decay = 1.0 - (1.0 - cfg.final_lr_fraction) * count / cfg.adam_steps
-    return cfg.actor_lr * decay, cfg.critic_lr * decay
+def _schedule(learning_rate, cfg: TrainConfig):
+    return optax.linear_schedule(learning_rate, learning_rate * cfg.final_lr_fraction,
+                                 cfg.adam_steps)
 
 
-def _clip_scale(squared_norm: Array, cfg: TrainConfig) -> Array:
+def _optimizer(learning_rate, cfg: TrainConfig, clip: bool) -> optax.GradientTransformation:
+    """Adam with the run's decaying rate; clipped to ``max_grad_norm`` if ``clip``."""
+    adam = optax.adam(_schedule(learning_rate, cfg))  # b1 0.9, b2 0.999, eps 1e-8 (PyTorch's)
+    if not clip or cfg.max_grad_norm is None:
+        return adam
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
+
+
+def _learning_rates(cfg: TrainConfig) -> tuple[float, float]:
+    return cfg.actor_lr, cfg.critic_lr
+
+
+def init_network(module, key: Array, cfg: TrainConfig) -> NetworkState:
+    """Initial variables of ``module`` and the optimiser state that ``cfg.row_updates`` needs."""
+    return network_state(module.init(key, jnp.zeros((), jnp.int32)), cfg)
+
+
+def network_state(params, cfg: TrainConfig) -> NetworkState:
+    """``params`` with a fresh optimiser state (zero moments, step 0) of the layout ``cfg`` uses."""
+    step = jnp.zeros((), jnp.int32)
+    # The state's layout does not depend on the learning rate.
+    if cfg.row_updates == "dense":
+        return NetworkState(params, _optimizer(1.0, cfg, True).init(params), None, step)
+    shared = networks.without_table(params)
+    return NetworkState(params, _optimizer(1.0, cfg, False).init(shared),
+                        scale_by_row_adam().init(networks.table(params)), step)
+
+
+def _dense_step(state: NetworkState, grads, learning_rate, cfg: TrainConfig) -> NetworkState:
+    updates, opt_state = _optimizer(learning_rate, cfg, True).update(grads, state.opt_state,
+                                                                     state.params)
+    return state._replace(params=optax.apply_updates(state.params, updates),
+                          opt_state=opt_state, step=state.step + 1)
+
+
+def _global_norm_scale(squared_norm: Array, cfg: TrainConfig) -> Array:
     """optax.clip_by_global_norm's factor for a gradient of this squared norm."""
     if cfg.max_grad_norm is None:
         return jnp.float32(1.0)
@@ -66,43 +104,15 @@ def _squared_norm(tree) -> Array:
     return sum(jnp.sum(x * x) for x in jax.tree.leaves(tree))
 
 
-def _adam_apply(params, grads, adam, learning_rate):
-    updates, adam = _ADAM.update(grads, adam)
-    return jax.tree.map(lambda p, u: p - learning_rate * u, params, updates), adam
-
-
-def init_network(module, key: Array, cfg: TrainConfig) -> NetworkState:
-    """Initial variables of ``module`` and the Adam state that ``cfg.row_updates`` needs."""
-    return network_state(module.init(key, jnp.zeros((), jnp.int32)), cfg)
-
-
-def network_state(params, cfg: TrainConfig) -> NetworkState:
-    """``params`` with a fresh Adam state (zero moments) of the layout ``cfg`` uses."""
-    if cfg.row_updates == "dense":
-        return NetworkState(params, _ADAM.init(params), None)
-    kernel = networks.table(params)
-    return NetworkState(params, _ADAM.init(networks.without_table(params)),
-                        (jnp.zeros_like(kernel), jnp.zeros_like(kernel)))
-
-
-def _dense_step(state: NetworkState, grads, learning_rate, cfg: TrainConfig) -> NetworkState:
-    scale = _clip_scale(_squared_norm(grads), cfg)
-    grads = jax.tree.map(lambda g: g * scale, grads)
-    params, adam = _adam_apply(state.params, grads, state.adam, learning_rate)
-    return state._replace(params=params, adam=adam)
-
-
 def _lazy_rows(state: NetworkState, visited: Array, row_grads: Array, scale: Array,
-               learning_rate, n_cells: int) -> NetworkState:
-    """Adam on the table rows of the ``visited`` cells only (optax's Adam on those rows)."""
-    mu, nu = state.table_moments
-    rows = jnp.minimum(visited, n_cells - 1)
-    row_state = optax.ScaleByAdamState(count=state.adam.count, mu=mu[rows], nu=nu[rows])
-    updates, row_state = _ADAM.update(row_grads * scale, row_state)
+               learning_rate, cfg: TrainConfig) -> NetworkState:
+    """Row Adam on the table rows of the ``visited`` cells (at the network's step)."""
+    updates, moments = scale_by_row_adam().update(row_grads * scale, state.table_moments,
+                                                  rows=visited, count=state.step)
+    rate = _schedule(learning_rate, cfg)(state.step)
     kernel = networks.table(state.params)
-    kernel = kernel.at[visited].set(kernel[rows] - learning_rate * updates, mode="drop")
-    moments = (mu.at[visited].set(row_state.mu, mode="drop"),
-               nu.at[visited].set(row_state.nu, mode="drop"))
+    rows = jnp.minimum(visited, kernel.shape[0] - 1)
+    kernel = kernel.at[visited].set(kernel[rows] - rate * updates, mode="drop")
     return state._replace(params=networks.with_table(state.params, kernel),
                           table_moments=moments)
 
@@ -121,12 +131,11 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
     Returns:
         The updated (actor, critic).
     """
-    rates = _learning_rates(cfg, actor.adam.count)
+    rates = _learning_rates(cfg)
     if cfg.row_updates == "dense":
         grads = cell_gradients(nets, actor.params, critic.params, batch, cfg, axes)
         return both(lambda s, g, lr: _dense_step(s, g, lr, cfg), (actor, critic), grads, rates)
 
-    n_cells = cfg.env.n_cells
     shared_zeros = tuple(jax.tree.map(jnp.zeros_like, networks.without_table(s.params))
                          for s in (actor, critic))
 
@@ -135,7 +144,7 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
 
     def apply_rows(states, visited, grads, scales):
         return both(lambda s, g, scale, lr: _lazy_rows(s, visited, networks.table(g), scale, lr,
-                                                       n_cells), states, grads, scales, rates)
+                                                       cfg), states, grads, scales, rates)
 
     def add_shared(totals, grads):
         return both(lambda t, g: jax.tree.map(jnp.add, t, networks.without_table(g)), totals,
@@ -160,7 +169,8 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
 
         shared, row_norms = over_chunks(batch.n_unique, cfg, axes, measure,
                                         (shared_zeros, (jnp.float32(0.0), jnp.float32(0.0))))
-        scales = both(lambda n, s: _clip_scale(n + _squared_norm(s), cfg), row_norms, shared)
+        scales = both(lambda n, s: _global_norm_scale(n + _squared_norm(s), cfg), row_norms,
+                      shared)
 
         def body(i, states):
             visited, *grads = gradients(states, i)
@@ -169,11 +179,14 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
         states = over_chunks(batch.n_unique, cfg, axes, body, (actor, critic))
 
     def shared_step(state, grads, scale, lr):
+        # The clip's scale is the global norm's over rows and shared weights together.
         shared_params = networks.without_table(state.params)
         grads = jax.tree.map(lambda g: g * scale, grads)
-        shared_params, adam = _adam_apply(shared_params, grads, state.adam, lr)
-        params = networks.with_table(shared_params, networks.table(state.params))
-        return state._replace(params=params, adam=adam)
+        updates, opt_state = _optimizer(lr, cfg, False).update(grads, state.opt_state,
+                                                               shared_params)
+        params = networks.with_table(optax.apply_updates(shared_params, updates),
+                                     networks.table(state.params))
+        return state._replace(params=params, opt_state=opt_state, step=state.step + 1)
 
     return both(shared_step, states, shared, scales, rates)
 
