@@ -40,7 +40,7 @@ LAYERS = (
     ("apnjax.fields",),
     ("apnjax.dynamics",),
     ("apnjax.env",),
-    ("apnjax.presets", "apnjax.config", "apnjax.gym"),
+    ("apnjax.presets", "apnjax.config", "apnjax.gym", "apnjax.gymnax"),
     ("apnjax.agents",),
     ("apnjax.training", "apnjax.storage"),
     ("apnjax.evaluation", "apnjax.refinement", "apnjax.optimal", "apnjax.baselines"),
