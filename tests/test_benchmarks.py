@@ -56,3 +56,18 @@ def test_certified_benchmark_imports_against_the_current_api():
 def test_paper_screen_imports_against_the_current_api():
     screen = _script("paper_screen")
     assert callable(screen.main)
+
+
+def test_paper_profile_times_an_update_and_its_optimiser_step():
+    profile = _script("paper_profile")
+    assert profile.whole_update(seeds=1, updates=1, skip_optimiser=True) > 0
+    ms, moved = profile.optimiser_step(seeds=1, updates=1, row_updates="lazy", critic_hidden=8)
+    assert ms > 0 and moved > 0
+
+
+def test_refinement_levels_keep_the_domain_and_scale_step_cells_and_radius():
+    refinement = _script("refinement")
+    env = refinement._level_env("shear-II", 2.0, 1, per_time=True)
+    assert env.resolution == (19, 43) and env.max_steps == 200 and env.charge_partial_step
+    assert float(env.dt) == float(env.target_radius) == 0.05
+    assert refinement._level_env("shear-II", 1.0, 2, per_time=False).resolution == (76, 172)
