@@ -38,28 +38,82 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+_RUN_FILE = "run.json"  # in a checkpoint folder: how `apnjax train` was called
+
+
+def _resumed_run(args: argparse.Namespace) -> dict:
+    """The options of the run checkpointed in ``args.resume``; refuses contradicting ones."""
+    import json
+    from pathlib import Path
+
+    run_file = Path(args.resume) / _RUN_FILE
+    try:
+        run = json.loads(run_file.read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{args.resume} is not a checkpoint folder of `apnjax train "
+                         f"--checkpoint` (no readable {_RUN_FILE}: {error})") from error
+    given = {"preset": args.preset, "mode": args.mode, "updates": args.updates,
+             "seeds": args.seeds, "key": args.key,
+             "paper_reward": args.paper_reward or None}
+    for name, value in given.items():
+        if value is not None and value != run.get(name):
+            raise ValueError(f"{args.resume} holds a run with {name} = {run.get(name)!r}, "
+                             f"not {value!r}: drop --{name.replace('_', '-')} to continue it")
+    return run
+
+
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
+    import json
 
     from apnjax import config, optimal, preset
     from apnjax.evaluation import format_summary, summarize
-    from apnjax.training import train
+    from apnjax.storage import atomic_write
+    from apnjax.training import resume, train
 
-    chosen = preset(args.preset, mode=args.mode)
-    env = dataclasses.replace(chosen.env, charge_partial_step=not args.paper_reward)
+    if args.resume:
+        if args.checkpoint:
+            raise ValueError("--resume continues writing checkpoints to its own folder: "
+                             "drop --checkpoint")
+        run = _resumed_run(args)
+    else:
+        run = {"preset": args.preset or "linear-I", "mode": args.mode or "fast",
+               "updates": args.updates, "seeds": 4 if args.seeds is None else args.seeds,
+               "key": 0 if args.key is None else args.key,
+               "paper_reward": args.paper_reward}
+    chosen = preset(run["preset"], mode=run["mode"])
+    env = dataclasses.replace(chosen.env, charge_partial_step=not run["paper_reward"])
     changes = {}
-    if args.updates is not None:  # learning curves every few updates, dividing the total
-        changes = {"n_updates": args.updates, "curve_every": math.gcd(args.updates, 20)}
+    if run["updates"] is not None:  # learning curves every few updates, dividing the total
+        changes = {"n_updates": run["updates"], "curve_every": math.gcd(run["updates"], 20)}
     cfg = config.from_preset(dataclasses.replace(chosen, env=env), **changes)
     try:
         reference = optimal.exact(env.field, env.start, env.target, v0=env.v0,
                                   radius=env.target_radius).time
     except (TypeError, RuntimeError):  # no closed-form optimum here: see `apnjax optimal`
         reference = None
-    reward = "paper reward (whole steps)" if args.paper_reward else "reward per time used"
-    print(f"preset {chosen.name}, {cfg.mode} mode, {args.seeds} seeds, {cfg.n_updates} "
+    reward = "paper reward (whole steps)" if run["paper_reward"] else "reward per time used"
+    print(f"preset {chosen.name}, {cfg.mode} mode, {run['seeds']} seeds, {cfg.n_updates} "
           f"updates, {reward}")
-    result = train(cfg, seeds=args.seeds, key=args.key, progress=not args.quiet)
+    if args.resume:
+        result = resume(args.resume, progress=not args.quiet,
+                        checkpoint_every=args.checkpoint_every)
+    else:
+        if args.checkpoint:
+            from pathlib import Path
+
+            from apnjax.storage import checkpoints
+
+            # Nothing saved is overwritten: a folder with checkpoints is continued, not reused.
+            if checkpoints(args.checkpoint):
+                raise ValueError(f"{args.checkpoint} already holds checkpoints: continue them "
+                                 f"with `apnjax train --resume {args.checkpoint}`")
+            atomic_write(Path(args.checkpoint) / _RUN_FILE,
+                         lambda name: Path(name).write_text(json.dumps(run)))
+        elif args.checkpoint_every is not None:
+            raise ValueError("--checkpoint-every needs --checkpoint DIR")
+        result = train(cfg, seeds=run["seeds"], key=run["key"], progress=not args.quiet,
+                       checkpoint_dir=args.checkpoint, checkpoint_every=args.checkpoint_every)
     print(format_summary(summarize(result, reference)))
     if reference is not None:
         steps = math.ceil(reference / env.dt)
@@ -127,16 +181,25 @@ def _parser() -> argparse.ArgumentParser:
     demo.set_defaults(run=_demo)
 
     learn = commands.add_parser("train", help="train seeds of a preset (the default command)")
-    learn.add_argument("preset", nargs="?", default="linear-I", choices=PRESETS)
-    learn.add_argument("--mode", default="fast", choices=("fast", "paper"))
-    learn.add_argument("--seeds", type=int, default=4)
+    learn.add_argument("preset", nargs="?", default=None, choices=PRESETS,
+                       help="the preset to train (default: linear-I)")
+    learn.add_argument("--mode", default=None, choices=("fast", "paper"),
+                       help="training recipe (default: fast)")
+    learn.add_argument("--seeds", type=int, default=None, help="independent seeds (default: 4)")
     learn.add_argument("--updates", type=int, default=None,
                        help="number of updates (default: the mode's)")
-    learn.add_argument("--key", type=int, default=0, help="random seed")
+    learn.add_argument("--key", type=int, default=None, help="random seed (default: 0)")
     learn.add_argument("--paper-reward", action="store_true",
                        help="charge every step in full (the paper) instead of the time used")
     learn.add_argument("--out", default=None,
-                       help="runs directory: the result goes to OUT/PRESET/result.pkl")
+                       help="runs directory: the result goes to OUT/PRESET/result.apnjax")
+    learn.add_argument("--checkpoint", default=None, metavar="DIR",
+                       help="write checkpoints to DIR (an empty or new folder); continue a "
+                            "killed run with --resume DIR")
+    learn.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                       help="updates between checkpoints (default: about a tenth of the run)")
+    learn.add_argument("--resume", default=None, metavar="DIR",
+                       help="continue the run checkpointed in DIR (its own options)")
     learn.add_argument("--quiet", action="store_true", help="no progress bar")
     learn.set_defaults(run=_train)
 

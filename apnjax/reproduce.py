@@ -3,7 +3,7 @@ and write every figure and the table the paper never printed (learned versus opt
 
 ``reproduce(out_dir)`` fills ``out_dir`` with::
 
-    runs/<preset>/result.pkl    training results (apnjax.storage format); present ones are reused
+    runs/<preset>/result.apnjax    training results (apnjax.storage format); present ones are reused
     figures/<name>.png, .pdf    fig3a ... fig3f, figD1, figE1 (see apnjax.figures)
     results.csv, results.md     one row per preset (see ``Row``)
 

@@ -1,60 +1,132 @@
-"""Saving and loading training results, alone or in a runs directory.
+"""Saving and loading training results, alone, as checkpoints of a running training, or in a
+runs directory.
 
 ``save(result, path)`` writes the whole ``TrainResult`` -- parameters, optimiser states, the
 PRNG keys, the config and the curves -- so that ``load(path)`` gives back the same arrays bit
-for bit and ``apnjax.resume(load(path))`` continues exactly where training stopped. The file
-is written to a temporary file beside ``path`` and moved into place with ``os.replace``, so
-an interrupted save never leaves a truncated file.
+for bit and ``apnjax.resume(load(path))`` continues exactly where training stopped.
 
-The format is a pickle of NumPy arrays and apnjax's own classes: load only files you trust
-(unpickling can run code), and note that a config holding a user function
-(``fields.from_callable``) can be saved only if that function is importable by name.
+The file is a zip archive of two members: ``meta.json`` (the format and its version, the
+apnjax version that wrote it, and the structure of the result: every class by its import
+name, every static value, every config value) and ``arrays.msgpack`` (the arrays, by
+``flax.serialization``). No pickle: loading rebuilds only apnjax, optax and flax classes by
+name, so a file written before a class moved says which version wrote it instead of failing
+obscurely. A config holding a user function (``fields.from_callable``) stores the
+function's import name and can be loaded where it imports. Files are written to a
+temporary file beside ``path`` and moved into place with ``os.replace``: an interrupted save
+never leaves a truncated file.
+
+Checkpoints: ``write_checkpoint(result, folder)`` saves ``folder/update-NNNNNNNN.apnjax`` and
+keeps the last ``keep``; ``latest_checkpoint(folder)`` finds the newest.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
+import io
+import json
 import os
-import pickle
+import re
 import tempfile
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import numpy as np
+from flax import serialization
 
 from apnjax.presets import PRESETS
 from apnjax.sharding import is_key
 
 _FORMAT = "apnjax.TrainResult"
-_VERSION = 1
+_VERSION = 2
+_META, _ARRAYS = "meta.json", "arrays.msgpack"
+# Classes a result is rebuilt from: only these packages' (a user function may come from
+# anywhere, as with any saved reference to code).
+_TRUSTED_MODULES = ("apnjax", "optax", "flax", "jax")
 
 
-class _KeyData(NamedTuple):
-    """A typed PRNG key array, stored as its raw data and implementation name."""
-
-    data: np.ndarray
-    impl: str
+def _import_name(obj) -> str:
+    return f"{obj.__module__}:{obj.__qualname__}"
 
 
-class _DeviceArray(np.ndarray):
-    """A JAX array, stored as NumPy (NumPy arrays of the result stay NumPy).
+def _resolve(name: str, *, trusted: bool = True):
+    module, _, qualname = name.partition(":")
+    if trusted and module.split(".")[0] not in _TRUSTED_MODULES:
+        raise ValueError(f"refusing to rebuild {name}: not an apnjax, optax or flax class")
+    obj = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
 
-    A view rather than a wrapper: rebuilding the result's dataclasses with these leaves runs
-    their input checks, which need array leaves (a GridField checks its values' shape).
-    """
 
+def _encode(x, arrays: list):
+    """A JSON-able description of ``x``; its arrays are appended to ``arrays``."""
+    def array(value, **tags):
+        arrays.append(np.asarray(value))
+        return {"array": len(arrays) - 1, **tags}
 
-def _to_host(x):
     if is_key(x):
-        return _KeyData(np.asarray(jax.random.key_data(x)), str(jax.random.key_impl(x)))
-    return np.asarray(x).view(_DeviceArray) if isinstance(x, jax.Array) else x
+        return array(jax.random.key_data(x), key=str(jax.random.key_impl(x)))
+    if isinstance(x, jax.Array):
+        return array(x, jax=True)
+    if isinstance(x, (np.ndarray, np.generic)):
+        return array(x, scalar=isinstance(x, np.generic))
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return x
+    if isinstance(x, tuple) and hasattr(x, "_fields"):
+        return {"namedtuple": _import_name(type(x)), "items": [_encode(v, arrays) for v in x]}
+    if isinstance(x, (tuple, list)):
+        return {type(x).__name__: [_encode(v, arrays) for v in x]}
+    if isinstance(x, dict):
+        return {"dict": [[str(k), _encode(v, arrays)] for k, v in x.items()]}
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {"dataclass": _import_name(type(x)),
+                "fields": {f.name: _encode(getattr(x, f.name), arrays)
+                           for f in dataclasses.fields(x)}}
+    if callable(x):
+        name = _import_name(x)
+        try:
+            found = _resolve(name, trusted=False)
+        except (ImportError, AttributeError):
+            found = None
+        if found is not x:
+            raise ValueError(f"cannot save {name}: a function in a config must be importable "
+                             "by its module and name (define it at a module's top level)")
+        return {"callable": name}
+    raise TypeError(f"cannot save a {type(x).__name__} in a training result")
 
 
-def _to_device(x):
-    if isinstance(x, _KeyData):
-        return jax.random.wrap_key_data(x.data, impl=x.impl)
-    return jax.numpy.asarray(x.view(np.ndarray)) if isinstance(x, _DeviceArray) else x
+def _decode(spec, arrays: dict):
+    if not isinstance(spec, dict):
+        return spec
+    if "array" in spec:
+        value = arrays[str(spec["array"])]
+        if "key" in spec:
+            return jax.random.wrap_key_data(value, impl=spec["key"])
+        if spec.get("jax"):
+            return jax.numpy.asarray(value)
+        return value[()] if spec.get("scalar") else value
+    if "namedtuple" in spec:
+        return _resolve(spec["namedtuple"])(*(_decode(v, arrays) for v in spec["items"]))
+    if "tuple" in spec:
+        return tuple(_decode(v, arrays) for v in spec["tuple"])
+    if "list" in spec:
+        return [_decode(v, arrays) for v in spec["list"]]
+    if "dict" in spec:
+        return {k: _decode(v, arrays) for k, v in spec["dict"]}
+    if "dataclass" in spec:
+        cls = _resolve(spec["dataclass"])
+        # Rebuilt as saved, without running the input checks again (they passed when the
+        # result was made, and automatic choices such as substeps are already resolved).
+        obj = object.__new__(cls)
+        for name, value in spec["fields"].items():
+            object.__setattr__(obj, name, _decode(value, arrays))
+        return obj
+    if "callable" in spec:
+        return _resolve(spec["callable"], trusted=False)
+    raise ValueError(f"unknown entry {sorted(spec)} in a saved result")
 
 
 def _umask() -> int:
@@ -105,52 +177,112 @@ def save(result, path) -> None:
         path: the file to write (missing folders are made); an existing file is replaced.
 
     Raises:
-        TypeError: ``result`` is not a ``TrainResult``.
-        ValueError: the file cannot be written.
+        TypeError: ``result`` is not a ``TrainResult``, or holds something unsavable.
+        ValueError: the file cannot be written, or the config holds a function that is not
+            importable by name.
     """
+    from apnjax import __version__
     from apnjax.training import TrainResult
 
     if not isinstance(result, TrainResult):
         raise TypeError(f"save expects an apnjax TrainResult, got {type(result).__name__}")
-    host = jax.tree.map(_to_host, result, is_leaf=is_key)
-    payload = {"format": _FORMAT, "version": _VERSION, "result": host}
+    arrays: list = []
+    structure = _encode(tuple(result), arrays)
+    meta = {"format": _FORMAT, "version": _VERSION, "apnjax": __version__, "result": structure}
+    blob = serialization.msgpack_serialize({str(i): a for i, a in enumerate(arrays)})
 
     def write(temporary: str) -> None:
         with open(temporary, "wb") as file:
-            pickle.dump(payload, file, protocol=pickle.HIGHEST_PROTOCOL)
+            with zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as archive:
+                archive.writestr(_META, json.dumps(meta))
+                archive.writestr(_ARRAYS, blob)
             file.flush()
             os.fsync(file.fileno())
 
     atomic_write(path, write)
 
 
+def _read(path) -> tuple[dict, bytes]:
+    name = os.fspath(path)
+    try:
+        with open(path, "rb") as file:
+            head = file.read(2)
+            file.seek(0)
+            if head[:1] == b"\x80":  # a pickle: the format of apnjax before this one
+                raise ValueError(f"{name!r} was written by an older apnjax (format version 1, "
+                                 "a pickle); this apnjax reads version "
+                                 f"{_VERSION}: load it with apnjax 0.1.0 or train again")
+            with zipfile.ZipFile(io.BytesIO(file.read())) as archive:
+                meta = json.loads(archive.read(_META))
+                blob = archive.read(_ARRAYS)
+    except ValueError:
+        raise
+    except (OSError, zipfile.BadZipFile, KeyError, EOFError, UnicodeDecodeError) as error:
+        raise ValueError(f"{name!r} is not a readable apnjax training result "
+                         f"(truncated or damaged?): {error}") from error
+    if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
+        raise ValueError(f"{name!r} is not an apnjax training result")
+    if meta.get("version") != _VERSION:
+        raise ValueError(f"{name!r} has format version {meta.get('version')} (written by "
+                         f"apnjax {meta.get('apnjax')}); this apnjax reads version {_VERSION}")
+    return meta, blob
+
+
 def load(path):
-    """Reads a ``TrainResult`` written by ``save``.
-
-    Args:
-        path: the file.
-
-    Returns:
-        The ``TrainResult``, its arrays as JAX arrays.
+    """Reads a ``TrainResult`` written by ``save`` (bit for bit the saved arrays).
 
     Raises:
-        ValueError: the file is not an apnjax result.
+        ValueError: the file is missing, truncated or damaged, not an apnjax result, or of
+            another format version (the message names the file and the version).
     """
-    with open(path, "rb") as file:
-        payload = pickle.load(file)
-    if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
-        raise ValueError(f"{os.fspath(path)!r} is not an apnjax training result")
-    if payload.get("version") != _VERSION:
-        raise ValueError(
-            f"{os.fspath(path)!r} has format version {payload.get('version')}; this apnjax "
-            f"reads version {_VERSION}"
-        )
-    return jax.tree.map(_to_device, payload["result"],
-                        is_leaf=lambda x: isinstance(x, (_KeyData, _DeviceArray)))
+    from apnjax.training import TrainResult
+
+    meta, blob = _read(path)
+    try:
+        arrays = serialization.msgpack_restore(blob)
+        return TrainResult(*_decode(meta["result"], arrays))
+    except (ValueError, TypeError, KeyError, ImportError, AttributeError) as error:
+        raise ValueError(f"{os.fspath(path)!r} is not a readable apnjax training result: "
+                         f"{error}") from error
+
+
+_CHECKPOINT = re.compile(r"update-(\d{8})\.apnjax")
+
+
+def checkpoints(folder) -> list[Path]:
+    """The checkpoints in ``folder``, oldest first (none if it does not exist)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = [p for p in folder.iterdir() if _CHECKPOINT.fullmatch(p.name)]
+    return sorted(found, key=lambda p: int(_CHECKPOINT.fullmatch(p.name).group(1)))
+
+
+def latest_checkpoint(folder) -> Path:
+    """The newest checkpoint in ``folder``.
+
+    Raises:
+        ValueError: ``folder`` holds no checkpoint.
+    """
+    found = checkpoints(folder)
+    if not found:
+        raise ValueError(f"no checkpoint (update-NNNNNNNN.apnjax) in {os.fspath(folder)!r}")
+    return found[-1]
+
+
+def write_checkpoint(result, folder, *, keep: int = 3) -> Path:
+    """Saves ``result`` as ``folder/update-NNNNNNNN.apnjax`` (its update count) atomically and
+    deletes all but the newest ``keep`` checkpoints."""
+    update = int(np.asarray(result.state.update).ravel()[0])
+    path = Path(folder) / f"update-{update:08d}.apnjax"
+    save(result, path)
+    for old in checkpoints(folder)[:-keep]:
+        old.unlink(missing_ok=True)
+    return path
 
 
 # A runs directory holds one sub-directory per preset, named as the preset.
-RESULT_FILE = "result.pkl"
+RESULT_FILE = "result.apnjax"
 
 
 def result_path(runs_dir, name: str) -> Path:

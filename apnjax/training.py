@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import numbers
 import time
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -36,7 +37,7 @@ import numpy as np
 from jax import lax
 
 from apnjax import env as environment
-from apnjax import sharding
+from apnjax import sharding, storage
 from apnjax.agents import cell_batch, networks, optimiser, rollouts
 from apnjax.config import SWEEPABLE, TrainConfig, as_config, replace
 
@@ -320,11 +321,13 @@ def _check_time_limit(time_limit) -> None:
 
 
 def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, stop_after,
-           progress, started: float, time_limit=None):
+           progress, started: float, time_limit=None, checkpoint=None):
     """Calls the jitted chunk ``run`` until done, with an optional progress bar.
 
     ``started`` is the ``time.perf_counter()`` at which the call began (the clock of
-    ``wall_seconds`` and ``time_limit``).
+    ``wall_seconds`` and ``time_limit``). ``checkpoint``: None or a pair (every, write):
+    ``write(result)`` is called with the ``TrainResult`` so far after every chunk that ends
+    on a multiple of ``every`` updates, and after the last.
 
     Returns:
         (runner, curves, greedy, wall_seconds), continuing ``earlier``'s curves and clock.
@@ -339,8 +342,19 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
     points, seconds, greedy = [], [], None if earlier is None else earlier.greedy
     clock_offset = 0.0 if earlier is None or not len(earlier.wall_seconds) else float(
         earlier.wall_seconds[-1])
+    def so_far(runner, greedy):
+        parts = points if earlier is None else [earlier.curves, *points]
+        clock = seconds if earlier is None else [*np.asarray(earlier.wall_seconds), *seconds]
+        # Through the host: the parts may lie on different devices (a run resumed elsewhere).
+        curves = jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs, axis=-1)),
+                              *parts) if parts else None
+        # On several hosts the result is copied to every process, so that saving, evaluating
+        # and plotting work there as on one host; on one host it stays where it is.
+        runner, greedy = sharding.gather((runner, greedy))
+        return runner, curves, greedy, np.asarray(clock, dtype=np.float64)
+
     try:
-        for _ in range(chunks):
+        for index in range(chunks):
             runner, point, greedy = run(runner, run_cfg, n_updates=cfg.curve_every)
             point = sharding.gather(point)
             jax.block_until_ready(point)
@@ -352,26 +366,45 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
                                 median_time=f"{np.median(np.asarray(point.greedy_time)):.4f}",
                                 refresh=False)
                 bar.update(cfg.curve_every)
-            if time_limit is not None and time.perf_counter() - started > time_limit:
+            out_of_time = time_limit is not None and time.perf_counter() - started > time_limit
+            if checkpoint is not None:
+                every, write = checkpoint
+                updates = done + (index + 1) * cfg.curve_every
+                if updates % every == 0 or index == chunks - 1 or out_of_time:
+                    # Written before the next chunk consumes (donates) the runner.
+                    write(TrainResult(cfg, *so_far(runner, greedy)))
+            if out_of_time:
                 break
     finally:
         if bar is not None:
             bar.close()
-    if earlier is not None:
-        points.insert(0, earlier.curves)
-        seconds = [*np.asarray(earlier.wall_seconds), *seconds]
-    # Through the host: the parts may lie on different devices (a run resumed elsewhere).
-    curves = jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs, axis=-1)),
-                          *points) if points else None
-    # On several hosts the result is copied to every process, so that saving, evaluating
-    # and plotting work there as on one host; on one host it stays where it is.
-    runner, greedy = sharding.gather((runner, greedy))
-    return runner, curves, greedy, np.asarray(seconds, dtype=np.float64)
+    return so_far(runner, greedy)
+
+
+def _checkpointing(cfg: TrainConfig, folder, every, fresh: bool):
+    """(every, write) for ``_drive``, or None without a folder; checks before any compile."""
+    if folder is None:
+        if every is not None:
+            raise ValueError("checkpoint_every needs a checkpoint_dir")
+        return None
+    if every is None:  # about ten checkpoints a run
+        every = cfg.curve_every * max(1, cfg.n_updates // cfg.curve_every // 10)
+    if (isinstance(every, bool) or not isinstance(every, numbers.Integral) or every < 1
+            or every % cfg.curve_every):
+        raise ValueError(f"checkpoint_every must be a positive multiple of curve_every "
+                         f"({cfg.curve_every}), got {every!r}")
+    if fresh and storage.checkpoints(folder):
+        raise ValueError(
+            f"{folder} already holds checkpoints (the newest "
+            f"{storage.latest_checkpoint(folder).name}): resume them with "
+            f"apnjax.resume({str(folder)!r}) or choose an empty folder")
+    return every, lambda result: storage.write_checkpoint(result, folder)
 
 
 def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
           stop_after: int | None = None, time_limit: float | None = None,
-          devices=None) -> TrainResult:
+          devices=None, checkpoint_dir=None, checkpoint_every: int | None = None
+          ) -> TrainResult:
     """Trains ``seeds`` independent agents at once, in one compiled program.
 
     Args:
@@ -386,51 +419,75 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
             ``resume``.
         devices: the devices to spread the seeds over (default ``jax.devices()``; see
             ``apnjax.sharding``). The result does not depend on them.
+        checkpoint_dir: a folder for checkpoints (``update-NNNNNNNN.apnjax``, the newest
+            three kept, each written atomically); continue a killed run with
+            ``apnjax.resume(checkpoint_dir)``. It must not hold checkpoints already.
+        checkpoint_every: updates between checkpoints (a multiple of ``curve_every``;
+            default about a tenth of the run); one is also written at the end.
 
     Returns:
         A ``TrainResult`` with a leading seed axis.
 
     Raises:
-        ValueError, TypeError: invalid ``seeds``, ``key``, ``stop_after`` or ``time_limit``.
+        ValueError, TypeError: invalid ``seeds``, ``key``, ``stop_after``, ``time_limit``,
+            ``checkpoint_every``, or a ``checkpoint_dir`` that holds checkpoints.
     """
     started = time.perf_counter()
     cfg = as_config(config)
     mesh, keys = _seed_keys(seeds, key, devices)
     _chunks_to_run(cfg, 0, stop_after)  # checks stop_after before anything compiles
     _check_time_limit(time_limit)
+    checkpoint = _checkpointing(cfg, checkpoint_dir, checkpoint_every, fresh=True)
     runner = _init_seeds(keys, cfg, mesh)
     run = functools.partial(_run_seeds, mesh=mesh)
     return TrainResult(cfg, *_drive(run, runner, cfg, cfg, None, stop_after, progress,
-                                    started, time_limit))
+                                    started, time_limit, checkpoint))
 
 
-def resume(result: TrainResult, progress: bool = True, stop_after: int | None = None,
-           time_limit: float | None = None, devices=None) -> TrainResult:
-    """Continues a (saved and loaded) run towards its ``n_updates``.
+def resume(result, progress: bool = True, stop_after: int | None = None,
+           time_limit: float | None = None, devices=None, checkpoint_dir=None,
+           checkpoint_every: int | None = None) -> TrainResult:
+    """Continues a (saved and loaded, or checkpointed) run towards its ``n_updates``.
 
     The continuation equals the run that was never interrupted. To train longer than
     planned, replace ``n_updates`` in ``result.config`` first (the learning-rate schedule
     then stretches to the new length).
 
     Args:
-        result: a ``TrainResult`` from ``train``, ``sweep`` or ``apnjax.load``.
+        result: a ``TrainResult`` (from ``train``, ``sweep`` or ``apnjax.load``), a saved
+            result's path, or a checkpoint folder of ``train`` (its newest checkpoint is
+            continued, and further checkpoints go to the same folder unless
+            ``checkpoint_dir`` says otherwise).
         progress: show a progress bar.
         stop_after: stop after this many more updates (a multiple of ``curve_every``).
         time_limit: as for ``train``, in seconds from this call.
         devices: as for ``train`` (need not be the devices of the first part).
+        checkpoint_dir, checkpoint_every: as for ``train`` (the folder may hold the earlier
+            checkpoints of this run).
 
     Returns:
         The ``TrainResult`` with the curves of both parts.
+
+    Raises:
+        ValueError: a path that holds no readable result or checkpoint.
     """
     started = time.perf_counter()
+    if not isinstance(result, TrainResult):
+        folder = Path(result)
+        if folder.is_dir():
+            checkpoint_dir = folder if checkpoint_dir is None else checkpoint_dir
+            result = storage.load(storage.latest_checkpoint(folder))
+        else:
+            result = storage.load(folder)
     cfg = result.config
     _check_time_limit(time_limit)
+    checkpoint = _checkpointing(cfg, checkpoint_dir, checkpoint_every, fresh=False)
     mesh = sharding.seed_mesh(len(result.state.update), devices)
     # A fresh copy: the chunks donate (consume) their input.
     runner = sharding.distribute(result.state, mesh)
     run = functools.partial(_run_seeds, mesh=mesh)
     return TrainResult(cfg, *_drive(run, runner, cfg, cfg, result, stop_after, progress,
-                                    started, time_limit))
+                                    started, time_limit, checkpoint))
 
 
 def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=None,

@@ -24,7 +24,7 @@ def test_default_command_trains_and_saves(tmp_path, capsys):
     assert cli.main(["--updates", "2", "--seeds", "1", "--quiet", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "preset linear-I, fast mode, 1 seeds, 2 updates" in out
-    assert (tmp_path / "linear-I" / "result.pkl").is_file()
+    assert (tmp_path / "linear-I" / "result.apnjax").is_file()
 
 
 def test_errors_are_messages_not_tracebacks(tmp_path, capsys):
@@ -34,3 +34,53 @@ def test_errors_are_messages_not_tracebacks(tmp_path, capsys):
         cli.main(["train", "linear-3"])
     with pytest.raises(SystemExit):
         cli.main(["train", "--seeds", "0"])
+
+
+def test_a_killed_training_resumes_from_its_checkpoint_exactly(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from test_train import _host, _leaves_equal
+
+    from apnjax import storage, training
+
+    folder = tmp_path / "checkpoints"
+    command = [sys.executable, "-m", "apnjax", "train", "--updates", "60", "--seeds", "2",
+               "--quiet", "--checkpoint", str(folder), "--checkpoint-every", "20"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    second = folder / "update-00000040.apnjax"
+    deadline = time.monotonic() + 300
+    while not second.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.kill(process.pid, signal.SIGKILL)
+    assert process.wait() == -signal.SIGKILL, process.stderr.read().decode()
+    saved = [path.name for path in storage.checkpoints(folder)]
+    assert saved[-1] == second.name and "update-00000060.apnjax" not in saved
+
+    out = tmp_path / "runs"
+    assert cli.main(["train", "--resume", str(folder), "--quiet", "--out", str(out)]) == 0
+    resumed = storage.load_result(out, "linear-I")
+    whole = training.train(storage.load(second).config, seeds=2, key=0, progress=False)
+    _leaves_equal(_host((resumed.state, resumed.curves, resumed.greedy)),
+                  _host((whole.state, whole.curves, whole.greedy)))
+    assert [p.name for p in storage.checkpoints(folder)][-1] == "update-00000060.apnjax"
+
+
+def test_checkpoint_options_that_would_lose_or_mix_runs_are_refused(tmp_path, capsys):
+    folder = tmp_path / "checkpoints"
+    assert cli.main(["train", "--updates", "20", "--seeds", "1", "--quiet",
+                     "--checkpoint", str(folder)]) == 0
+    before = sorted(p.name for p in folder.iterdir())
+    # A second run into the same folder would overwrite the first one's checkpoints.
+    assert cli.main(["train", "--updates", "20", "--seeds", "1", "--quiet",
+                     "--checkpoint", str(folder)]) == 2
+    assert "already holds checkpoints" in capsys.readouterr().err
+    # Resuming with options of another run is refused, naming the option.
+    assert cli.main(["train", "shear-II", "--resume", str(folder), "--quiet"]) == 2
+    assert "preset = 'linear-I', not 'shear-II'" in capsys.readouterr().err
+    assert cli.main(["train", "--resume", str(tmp_path), "--quiet"]) == 2
+    assert "not a checkpoint folder" in capsys.readouterr().err
+    assert sorted(p.name for p in folder.iterdir()) == before

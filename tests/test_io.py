@@ -1,6 +1,8 @@
 import dataclasses
+import json
 import os
 import pickle
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -40,29 +42,86 @@ def test_resume_from_a_saved_run_equals_the_uninterrupted_run(result, tmp_path):
                   _host((result.state, result.curves, result.greedy)))
 
 
-def test_save_is_atomic_and_a_failed_save_keeps_the_old_file(result, tmp_path):
+def test_save_is_atomic_and_a_failed_save_keeps_the_old_file(result, tmp_path, monkeypatch):
     path = tmp_path / "run.apnjax"
     storage.save(result, path)
     storage.save(result, path)  # replacing an existing file
     before = path.read_bytes()
-    # A field made of a local function cannot be pickled: the save fails half-way.
+    # A field made of a local function has no import name: refused before anything is written.
     local = fields.from_callable(lambda r: jnp.zeros_like(r))
-    unpicklable = result._replace(
+    unsavable = result._replace(
         config=dataclasses.replace(result.config,
                                    env=dataclasses.replace(result.config.env, field=local)))
-    with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
-        storage.save(unpicklable, path)
+    with pytest.raises(ValueError, match="importable"):
+        storage.save(unsavable, path)
+    # A crash half-way through writing leaves the old file and no temporary one.
+    written = []
+
+    def crash(self, name, data, *args, **kwargs):
+        written.append(name)
+        if len(written) == 2:
+            raise OSError("disk full")
+        return original(self, name, data, *args, **kwargs)
+
+    original = zipfile.ZipFile.writestr
+    monkeypatch.setattr(zipfile.ZipFile, "writestr", crash)
+    with pytest.raises(OSError, match="disk full"):
+        storage.save(result, path)
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["run.apnjax"]
 
 
+def flow_of_a_module_function(r):
+    return jnp.stack([0.1 * r[1], jnp.zeros_like(r[0])])
+
+
+def test_a_config_with_an_importable_user_function_round_trips(tmp_path):
+    base = _fast()
+    cfg = dataclasses.replace(base, env=dataclasses.replace(
+        base.env, field=fields.from_callable(flow_of_a_module_function)))
+    result = training.train(cfg, seeds=1, progress=False, stop_after=cfg.curve_every)
+    storage.save(result, tmp_path / "f.apnjax")
+    loaded = storage.load(tmp_path / "f.apnjax")
+    assert loaded.config.env.field.fn is flow_of_a_module_function
+
+
 def test_load_and_save_reject_what_they_do_not_know(result, tmp_path):
-    other = tmp_path / "other.pickle"
-    other.write_bytes(pickle.dumps({"hello": 1}))
-    with pytest.raises(ValueError, match="not an apnjax training result"):
-        storage.load(other)
+    old = tmp_path / "old.pkl"
+    old.write_bytes(pickle.dumps({"format": "apnjax.TrainResult", "version": 1}))
+    with pytest.raises(ValueError, match="older apnjax .format version 1"):
+        storage.load(old)
+    junk = tmp_path / "junk.apnjax"
+    junk.write_bytes(b"not a zip at all")
+    with pytest.raises(ValueError, match="junk.apnjax.*not a readable"):
+        storage.load(junk)
+    with pytest.raises(ValueError, match="not a readable"):
+        storage.load(tmp_path / "missing.apnjax")
     with pytest.raises(TypeError, match="TrainResult"):
         storage.save({"params": np.zeros(3)}, tmp_path / "x")
+
+
+def test_a_truncated_or_corrupted_file_or_another_version_is_named(result, tmp_path):
+    path = tmp_path / "run.apnjax"
+    storage.save(result, path)
+    whole = path.read_bytes()
+    (tmp_path / "cut.apnjax").write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(ValueError, match="cut.apnjax.*truncated or damaged"):
+        storage.load(tmp_path / "cut.apnjax")
+    damaged = bytearray(whole)
+    middle = len(damaged) // 2
+    damaged[middle:middle + 64] = bytes(64)  # zeros inside the arrays: the CRC catches it
+    (tmp_path / "bad.apnjax").write_bytes(bytes(damaged))
+    with pytest.raises(ValueError, match="bad.apnjax"):
+        storage.load(tmp_path / "bad.apnjax")
+    with zipfile.ZipFile(path) as archive:
+        meta = json.loads(archive.read("meta.json"))
+        arrays = archive.read("arrays.msgpack")
+    meta["version"] = 99
+    with zipfile.ZipFile(tmp_path / "future.apnjax", "w") as archive:
+        archive.writestr("meta.json", json.dumps(meta))
+        archive.writestr("arrays.msgpack", arrays)
+    with pytest.raises(ValueError, match="format version 99"):
+        storage.load(tmp_path / "future.apnjax")
 
 
 def test_a_result_with_a_gridded_field_round_trips(tmp_path):
@@ -81,3 +140,33 @@ def test_a_result_with_a_gridded_field_round_trips(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_train_checkpoints_every_n_updates_keeps_the_newest_and_resumes_from_the_folder(
+        result, tmp_path):
+    folder = tmp_path / "ckpt"
+    cfg = _fast(n_updates=10)
+    whole = training.train(cfg, seeds=2, progress=False)
+    part = training.train(cfg, seeds=2, progress=False, stop_after=8, checkpoint_dir=folder,
+                          checkpoint_every=2)
+    # Checkpoints at 2, 4, 6, 8: the newest three are kept, the last equals the result.
+    assert [p.name for p in storage.checkpoints(folder)] == [
+        "update-00000004.apnjax", "update-00000006.apnjax", "update-00000008.apnjax"]
+    _leaves_equal(_host(storage.load(storage.latest_checkpoint(folder)).state),
+                  _host(part.state))
+    finished = training.resume(folder, progress=False)
+    assert storage.latest_checkpoint(folder).name == "update-00000010.apnjax"
+    _leaves_equal(_host((finished.state, finished.curves)), _host((whole.state, whole.curves)))
+
+
+def test_checkpoint_arguments_are_checked_before_training(tmp_path):
+    with pytest.raises(ValueError, match="multiple of curve_every"):
+        training.train(_fast(), seeds=1, progress=False, checkpoint_dir=tmp_path,
+                       checkpoint_every=3)
+    with pytest.raises(ValueError, match="needs a checkpoint_dir"):
+        training.train(_fast(), seeds=1, progress=False, checkpoint_every=2)
+    training.train(_fast(), seeds=1, progress=False, checkpoint_dir=tmp_path / "a")
+    with pytest.raises(ValueError, match="already holds checkpoints"):
+        training.train(_fast(), seeds=1, progress=False, checkpoint_dir=tmp_path / "a")
+    with pytest.raises(ValueError, match="no checkpoint"):
+        training.resume(tmp_path, progress=False)
