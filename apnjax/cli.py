@@ -62,6 +62,65 @@ def _resumed_run(args: argparse.Namespace) -> dict:
     return run
 
 
+def _add_field_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("your own field (instead of a preset)")
+    group.add_argument("--field", default=None, metavar="FILE",
+                       help=".npz with arrays fx, fy, x, y (a flow or force on a grid) or U, x, y "
+                            "(a potential: f = -grad U)")
+    group.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"),
+                       help="start position (needed with --field)")
+    group.add_argument("--target", type=float, nargs=2, metavar=("X", "Y"),
+                       help="target centre (needed with --field)")
+    group.add_argument("--radius", type=float, default=None,
+                       help="target radius (default: --dt)")
+    group.add_argument("--domain", type=float, nargs=4, metavar=("XMIN", "XMAX", "YMIN", "YMAX"),
+                       help="the domain (default: the field's grid)")
+    group.add_argument("--dt", type=float, default=0.1, help="time step (default 0.1)")
+    group.add_argument("--resolution", type=int, nargs=2, metavar=("NX", "NY"),
+                       help="observation cells (default: cells as wide as a step, dt v0)")
+    group.add_argument("--max-steps", type=int, default=400,
+                       help="episode limit in steps (default 400)")
+
+
+def _field_options(args: argparse.Namespace) -> dict | None:
+    """The --field options as a JSON-able dict (None without --field)."""
+    if args.field is None:
+        given = [name for name in ("start", "target", "radius", "domain", "resolution")
+                 if getattr(args, name) is not None]
+        if given:
+            raise ValueError(f"--{given[0]} describes your own field: give --field FILE too")
+        return None
+    if getattr(args, "preset", None) is not None:
+        raise ValueError("give a preset or --field FILE, not both")
+    for name in ("start", "target"):
+        if getattr(args, name) is None:
+            raise ValueError(f"--field needs --{name} X Y")
+    return {"file": args.field, "start": args.start, "target": args.target,
+            "radius": args.radius, "domain": args.domain, "dt": args.dt,
+            "resolution": args.resolution, "max_steps": args.max_steps}
+
+
+def _field_env(options: dict):
+    """The EnvParams of a --field run."""
+    import numpy as np
+
+    from apnjax import fields
+    from apnjax.env import EnvParams
+
+    field = fields.from_file(options["file"])
+    lower = np.asarray(field.lower, dtype=float)
+    nodes = np.asarray(field.values.shape[1:])
+    upper = lower + np.asarray(field.spacing, dtype=float) * (nodes - 1)
+    domain = options["domain"] or (lower[0], upper[0], lower[1], upper[1])
+    dt = options["dt"]
+    resolution = options["resolution"] or tuple(
+        max(2, round((domain[2 * i + 1] - domain[2 * i]) / dt)) for i in range(2))
+    return EnvParams(field=field, domain=tuple(float(v) for v in domain),
+                     start=tuple(options["start"]), target=tuple(options["target"]),
+                     target_radius=options["radius"] or dt, dt=dt,
+                     resolution=tuple(resolution), max_steps=options["max_steps"])
+
+
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
     import json
@@ -77,24 +136,32 @@ def _train(args: argparse.Namespace) -> int:
                              "drop --checkpoint")
         run = _resumed_run(args)
     else:
-        run = {"preset": args.preset or "linear-I", "mode": args.mode or "fast",
+        own = _field_options(args)
+        run = {"preset": None if own else args.preset or "linear-I",
+               "mode": args.mode or "fast", "field": own,
                "updates": args.updates, "seeds": 4 if args.seeds is None else args.seeds,
                "key": 0 if args.key is None else args.key,
                "paper_reward": args.paper_reward}
-    chosen = preset(run["preset"], mode=run["mode"])
-    env = dataclasses.replace(chosen.env, charge_partial_step=not run["paper_reward"])
     changes = {}
     if run["updates"] is not None:  # learning curves every few updates, dividing the total
         changes = {"n_updates": run["updates"], "curve_every": math.gcd(run["updates"], 20)}
-    cfg = config.from_preset(dataclasses.replace(chosen, env=env), **changes)
+    if run.get("field"):
+        env = dataclasses.replace(_field_env(run["field"]),
+                                  charge_partial_step=not run["paper_reward"])
+        name = f"field {run['field']['file']}"
+        cfg = (config.fast if run["mode"] == "fast" else config.paper)(env, **changes)
+    else:
+        chosen = preset(run["preset"], mode=run["mode"])
+        env = dataclasses.replace(chosen.env, charge_partial_step=not run["paper_reward"])
+        name = f"preset {chosen.name}"
+        cfg = config.from_preset(dataclasses.replace(chosen, env=env), **changes)
     try:
         reference = optimal.exact(env.field, env.start, env.target, v0=env.v0,
                                   radius=env.target_radius).time
     except (TypeError, RuntimeError):  # no closed-form optimum here: see `apnjax optimal`
         reference = None
     reward = "paper reward (whole steps)" if run["paper_reward"] else "reward per time used"
-    print(f"preset {chosen.name}, {cfg.mode} mode, {run['seeds']} seeds, {cfg.n_updates} "
-          f"updates, {reward}")
+    print(f"{name}, {cfg.mode} mode, {run['seeds']} seeds, {cfg.n_updates} updates, {reward}")
     if args.resume:
         result = resume(args.resume, progress=not args.quiet,
                         checkpoint_every=args.checkpoint_every)
@@ -120,9 +187,16 @@ def _train(args: argparse.Namespace) -> int:
         print(f"(a whole-step reward cannot tell arrivals within a step apart: its best is "
               f"{steps} steps, arrival in ({reference:.4f}, {steps * env.dt:.4f}])")
     if args.out:
-        from apnjax.storage import save_result
+        from pathlib import Path
 
-        print(f"saved to {save_result(result, args.out, chosen.name)}")
+        from apnjax.storage import RESULT_FILE, save, save_result
+
+        if run.get("field"):
+            path = Path(args.out) / Path(run["field"]["file"]).stem / RESULT_FILE
+            save(result, path)
+        else:
+            path = save_result(result, args.out, run["preset"])
+        print(f"saved to {path}")
     return 0
 
 
@@ -133,12 +207,16 @@ def _optimal(args: argparse.Namespace) -> int:
     from apnjax.optimal import reference as references
     from apnjax.storage import atomic_write
 
-    params = preset(args.preset).env
+    own = _field_options(args)
+    if own is None and args.preset is None:
+        raise ValueError("name a preset or give --field FILE with --start and --target")
+    params = _field_env(own) if own else preset(args.preset).env
+    label = f"field {own['file']}" if own else f"preset {args.preset}"
     reference = references.optimal_reference(params, hj_grids=tuple(args.grid))
     status = "certified" if reference.certified else "NOT certified"
     if reference.certified and not reference.converged:
         status += f", not converged: graph {references.convergence_text(reference)}"
-    print(f"preset {args.preset}: T* = {reference.time:.6f} to the target ball of radius "
+    print(f"{label}: T* = {reference.time:.6f} to the target ball of radius "
           f"{float(params.target_radius):g} ({reference.method}, {status})")
     if reference.note:
         print(reference.note)
@@ -176,7 +254,8 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command")
 
     demo = commands.add_parser("demo", help="roll out a constant heading in a preset")
-    demo.add_argument("--preset", default="linear-I", choices=PRESETS)
+    demo.add_argument("--preset", default="linear-I", choices=PRESETS,
+                      help="the preset (default: linear-I)")
     demo.add_argument("--heading", type=float, default=72.0, help="heading in degrees")
     demo.set_defaults(run=_demo)
 
@@ -201,10 +280,14 @@ def _parser() -> argparse.ArgumentParser:
     learn.add_argument("--resume", default=None, metavar="DIR",
                        help="continue the run checkpointed in DIR (its own options)")
     learn.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_field_options(learn)
     learn.set_defaults(run=_train)
 
-    best = commands.add_parser("optimal", help="the optimum of a preset (exact or HJ)")
-    best.add_argument("preset", choices=PRESETS)
+    best = commands.add_parser("optimal", help="the optimum of a preset or your field "
+                               "(exact, or certified by flight)")
+    best.add_argument("preset", nargs="?", default=None, choices=PRESETS,
+                      help="the preset (or give --field)")
+    _add_field_options(best)
     best.add_argument("--grid", type=int, nargs="+", default=[201],
                       help="HJ grid sizes for fields without a closed form")
     best.add_argument("--out", default=None, help="write the optimal path here (CSV)")
@@ -213,7 +296,7 @@ def _parser() -> argparse.ArgumentParser:
     from apnjax.figures import FIGURES
 
     draw = commands.add_parser("figure", help="draw one of the paper's figures")
-    draw.add_argument("name", choices=tuple(FIGURES))
+    draw.add_argument("name", choices=tuple(FIGURES), help="the figure, e.g. fig3a")
     draw.add_argument("--from", dest="runs", required=True,
                       help="runs directory written by `apnjax train --out` or `reproduce`")
     draw.add_argument("--out", default="figures", help="folder for the PNG and PDF")

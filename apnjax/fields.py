@@ -352,6 +352,40 @@ def from_potential(
     )
 
 
+def from_file(path, *, k: float = 1.0, periodic: bool = False) -> GridField:
+    """A gridded field from a ``.npz`` file: ``fx, fy, x, y`` (a flow or force, as
+    ``from_grid``) or ``U, x, y`` (a potential, f = -k grad U per unit length, as
+    ``from_potential``).
+
+    Raises:
+        ValueError: the file is missing or not an ``.npz`` archive, lacks an array, or its
+            arrays do not fit together (the message names the file and the array).
+    """
+    name = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {key: np.asarray(archive[key]) for key in archive.files}
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{name}: not a readable .npz file of field arrays ({error})") from error
+    missing = [key for key in ("x", "y") if key not in arrays]
+    if "U" in arrays:
+        kind, needed = "potential", ("U",)
+    else:
+        kind, needed = "flow", ("fx", "fy")
+        missing += [key for key in needed if key not in arrays]
+    if missing:
+        raise ValueError(f"{name}: missing array(s) {', '.join(missing)}; a field file holds "
+                         f"fx, fy, x, y (a flow or force) or U, x, y (a potential); found "
+                         f"{', '.join(sorted(arrays)) or 'none'}")
+    try:
+        if kind == "potential":
+            return from_potential(arrays["U"], arrays["x"], arrays["y"], k=k, periodic=periodic)
+        return from_grid(arrays["fx"], arrays["fy"], arrays["x"], arrays["y"], k=k,
+                         periodic=periodic)
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from error
+
+
 def gaussian_random_potential(alpha: float, seed: int, n: int = 500) -> np.ndarray:
     """A periodic Gaussian random potential on an n x n grid, rescaled to [-1, 1].
 

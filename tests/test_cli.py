@@ -84,3 +84,55 @@ def test_checkpoint_options_that_would_lose_or_mix_runs_are_refused(tmp_path, ca
     assert cli.main(["train", "--resume", str(tmp_path), "--quiet"]) == 2
     assert "not a checkpoint folder" in capsys.readouterr().err
     assert sorted(p.name for p in folder.iterdir()) == before
+
+
+def test_every_command_line_option_has_a_help_text():
+    import argparse
+
+    parser = cli._parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, sub in commands.choices.items():
+        for action in sub._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            assert action.help, f"apnjax {name} {action.option_strings or action.dest}"
+
+
+def _field_file(path, **arrays):
+    np.savez(path, **arrays)
+    return str(path)
+
+
+def test_your_own_field_from_the_command_line_trains_and_gets_its_optimum(tmp_path, capsys):
+    x = np.linspace(0.0, 2.0, 21)
+    y = np.linspace(0.0, 1.0, 11)
+    flow = _field_file(tmp_path / "flow.npz", fx=np.full((21, 11), 0.3), fy=np.zeros((21, 11)),
+                       x=x, y=y)
+    places = ["--start", "0.3", "0.5", "--target", "1.5", "0.5", "--dt", "0.1"]
+    assert cli.main(["optimal", "--field", flow, *places]) == 0
+    out = capsys.readouterr().out
+    # A uniform flow along the line: T* = (distance - radius) / (v0 + 0.3).
+    time = float(out.split("T* = ")[1].split()[0])
+    assert time == pytest.approx((1.2 - 0.1) / 1.3, rel=2e-3)
+    assert cli.main(["train", "--field", flow, *places, "--updates", "2", "--seeds", "1",
+                     "--quiet", "--out", str(tmp_path / "runs")]) == 0
+    assert "field " in capsys.readouterr().out
+    assert (tmp_path / "runs" / "flow" / "result.apnjax").is_file()
+
+
+def test_a_bad_field_file_gets_a_one_line_error_naming_it(tmp_path, capsys):
+    x, y = np.linspace(0, 1, 5), np.linspace(0, 1, 4)
+    places = ["--start", "0.2", "0.2", "--target", "0.8", "0.8"]
+    missing = _field_file(tmp_path / "missing.npz", fx=np.zeros((5, 4)), x=x, y=y)
+    assert cli.main(["optimal", "--field", missing, *places]) == 2
+    err = capsys.readouterr().err
+    assert "missing.npz: missing array(s) fy" in err and len(err.strip().splitlines()) == 1
+    shapes = _field_file(tmp_path / "shapes.npz", fx=np.zeros((4, 5)), fy=np.zeros((4, 5)),
+                         x=x, y=y)
+    assert cli.main(["optimal", "--field", shapes, *places]) == 2
+    assert "shapes.npz: " in capsys.readouterr().err
+    (tmp_path / "text.npz").write_text("not numpy")
+    assert cli.main(["optimal", "--field", str(tmp_path / "text.npz"), *places]) == 2
+    assert "text.npz: not a readable .npz" in capsys.readouterr().err
+    assert cli.main(["optimal", "--field", missing]) == 2
+    assert "--field needs --start" in capsys.readouterr().err
