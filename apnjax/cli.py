@@ -162,9 +162,14 @@ def _train(args: argparse.Namespace) -> int:
         reference = None
     reward = "paper reward (whole steps)" if run["paper_reward"] else "reward per time used"
     print(f"{name}, {cfg.mode} mode, {run['seeds']} seeds, {cfg.n_updates} updates, {reward}")
+    on_curve = None
+    if args.tensorboard:
+        from apnjax.curve_log import tensorboard
+
+        on_curve = tensorboard(args.tensorboard)
     if args.resume:
         result = resume(args.resume, progress=not args.quiet,
-                        checkpoint_every=args.checkpoint_every)
+                        checkpoint_every=args.checkpoint_every, on_curve=on_curve)
     else:
         if args.checkpoint:
             from pathlib import Path
@@ -180,7 +185,10 @@ def _train(args: argparse.Namespace) -> int:
         elif args.checkpoint_every is not None:
             raise ValueError("--checkpoint-every needs --checkpoint DIR")
         result = train(cfg, seeds=run["seeds"], key=run["key"], progress=not args.quiet,
-                       checkpoint_dir=args.checkpoint, checkpoint_every=args.checkpoint_every)
+                       checkpoint_dir=args.checkpoint, checkpoint_every=args.checkpoint_every,
+                       on_curve=on_curve)
+    if on_curve is not None:
+        on_curve.close()
     print(format_summary(summarize(result, reference)))
     if reference is not None:
         steps = math.ceil(reference / env.dt)
@@ -279,6 +287,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="updates between checkpoints (default: about a tenth of the run)")
     learn.add_argument("--resume", default=None, metavar="DIR",
                        help="continue the run checkpointed in DIR (its own options)")
+    learn.add_argument("--tensorboard", default=None, metavar="DIR",
+                       help="write the learning curves to TensorBoard event files in DIR "
+                            "(needs tensorboardX)")
     learn.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_field_options(learn)
     learn.set_defaults(run=_train)

@@ -321,13 +321,14 @@ def _check_time_limit(time_limit) -> None:
 
 
 def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, stop_after,
-           progress, started: float, time_limit=None, checkpoint=None):
+           progress, started: float, time_limit=None, checkpoint=None, on_curve=None):
     """Calls the jitted chunk ``run`` until done, with an optional progress bar.
 
     ``started`` is the ``time.perf_counter()`` at which the call began (the clock of
     ``wall_seconds`` and ``time_limit``). ``checkpoint``: None or a pair (every, write):
     ``write(result)`` is called with the ``TrainResult`` so far after every chunk that ends
-    on a multiple of ``every`` updates, and after the last.
+    on a multiple of ``every`` updates, and after the last. ``on_curve(point)`` gets every
+    new curve point (host arrays).
 
     Returns:
         (runner, curves, greedy, wall_seconds), continuing ``earlier``'s curves and clock.
@@ -360,6 +361,8 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
             jax.block_until_ready(point)
             seconds.append(clock_offset + time.perf_counter() - started)
             points.append(jax.tree.map(lambda x: x[..., None], point))
+            if on_curve is not None:
+                on_curve(jax.tree.map(np.asarray, point))
             if bar is not None:
                 reached = np.asarray(point.greedy_reached)
                 bar.set_postfix(reached=f"{reached.sum()}/{reached.size}",
@@ -403,8 +406,8 @@ def _checkpointing(cfg: TrainConfig, folder, every, fresh: bool):
 
 def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
           stop_after: int | None = None, time_limit: float | None = None,
-          devices=None, checkpoint_dir=None, checkpoint_every: int | None = None
-          ) -> TrainResult:
+          devices=None, checkpoint_dir=None, checkpoint_every: int | None = None,
+          on_curve=None) -> TrainResult:
     """Trains ``seeds`` independent agents at once, in one compiled program.
 
     Args:
@@ -424,6 +427,8 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
             ``apnjax.resume(checkpoint_dir)``. It must not hold checkpoints already.
         checkpoint_every: updates between checkpoints (a multiple of ``curve_every``;
             default about a tenth of the run); one is also written at the end.
+        on_curve: called with every new curve point while the run goes on (a ``Curves``
+            of host arrays with a seed axis), e.g. ``apnjax.curve_log.tensorboard(DIR)``.
 
     Returns:
         A ``TrainResult`` with a leading seed axis.
@@ -441,12 +446,12 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
     runner = _init_seeds(keys, cfg, mesh)
     run = functools.partial(_run_seeds, mesh=mesh)
     return TrainResult(cfg, *_drive(run, runner, cfg, cfg, None, stop_after, progress,
-                                    started, time_limit, checkpoint))
+                                    started, time_limit, checkpoint, on_curve))
 
 
 def resume(result, progress: bool = True, stop_after: int | None = None,
            time_limit: float | None = None, devices=None, checkpoint_dir=None,
-           checkpoint_every: int | None = None) -> TrainResult:
+           checkpoint_every: int | None = None, on_curve=None) -> TrainResult:
     """Continues a (saved and loaded, or checkpointed) run towards its ``n_updates``.
 
     The continuation equals the run that was never interrupted. To train longer than
@@ -464,6 +469,7 @@ def resume(result, progress: bool = True, stop_after: int | None = None,
         devices: as for ``train`` (need not be the devices of the first part).
         checkpoint_dir, checkpoint_every: as for ``train`` (the folder may hold the earlier
             checkpoints of this run).
+        on_curve: as for ``train``.
 
     Returns:
         The ``TrainResult`` with the curves of both parts.
@@ -487,7 +493,7 @@ def resume(result, progress: bool = True, stop_after: int | None = None,
     runner = sharding.distribute(result.state, mesh)
     run = functools.partial(_run_seeds, mesh=mesh)
     return TrainResult(cfg, *_drive(run, runner, cfg, cfg, result, stop_after, progress,
-                                    started, time_limit, checkpoint))
+                                    started, time_limit, checkpoint, on_curve))
 
 
 def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=None,

@@ -136,3 +136,36 @@ def test_a_bad_field_file_gets_a_one_line_error_naming_it(tmp_path, capsys):
     assert "text.npz: not a readable .npz" in capsys.readouterr().err
     assert cli.main(["optimal", "--field", missing]) == 2
     assert "--field needs --start" in capsys.readouterr().err
+
+
+def _tensorboard_scalars(folder):
+    """(tag, step, value) of every scalar in the TensorBoard event files of ``folder``."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    found = []
+    for path in sorted(folder.glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        offset = 0
+        while offset < len(data):  # TFRecord: length, its CRC, the record, its CRC
+            (length,) = struct.unpack("<Q", data[offset:offset + 8])
+            event = event_pb2.Event.FromString(data[offset + 12:offset + 12 + length])
+            offset += 16 + length
+            for value in event.summary.value:
+                found.append((value.tag, event.step, value.simple_value))
+    return found
+
+
+def test_training_curves_go_to_tensorboard(tmp_path):
+    pytest.importorskip("tensorboardX")
+    logdir = tmp_path / "tb"
+    assert cli.main(["train", "--updates", "40", "--seeds", "2", "--quiet",
+                     "--tensorboard", str(logdir)]) == 0
+    scalars = _tensorboard_scalars(logdir)
+    steps = sorted({step for tag, step, _ in scalars if tag == "greedy/reached_fraction"})
+    assert steps == [20, 40]
+    tags = {tag for tag, _, _ in scalars}
+    assert {"episodes/mean_return", "rollout/agent_steps", "greedy/reached_fraction"} <= tags
+    fractions = [v for tag, _, v in scalars if tag == "greedy/reached_fraction"]
+    assert all(0.0 <= v <= 1.0 for v in fractions)

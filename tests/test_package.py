@@ -44,7 +44,7 @@ LAYERS = (
     ("apnjax.agents",),
     ("apnjax.training", "apnjax.storage"),
     ("apnjax.evaluation", "apnjax.refinement", "apnjax.optimal", "apnjax.baselines"),
-    ("apnjax.analysis", "apnjax.plot"),
+    ("apnjax.analysis", "apnjax.plot", "apnjax.curve_log"),
     ("apnjax.figures", "apnjax.reproduce"),
     ("apnjax.cli", "apnjax.__main__"),
 )
