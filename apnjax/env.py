@@ -71,6 +71,14 @@ class EnvParams:
         charge_partial_step: if true, the step that reaches the target costs reward_step times
             the fraction of it actually used, so the return measures the continuous travel
             time; the paper charges the whole step (false).
+        translational_diffusion: D_t >= 0, or None (default: no noise). The position gets
+            sqrt(2 D_t) dW: per substep of length h a Gaussian kick of variance 2 D_t h in
+            each coordinate (Euler-Maruyama; strong order 1, the noise being additive).
+        rotational_diffusion: D_r >= 0, or None (default). The chosen heading psi is the
+            orientation at the step's start; it then diffuses, d theta = sqrt(2 D_r) dW,
+            held constant within each substep, until the next decision. Either D given
+            (even 0) draws the noise from the step's key; D = 0 flies exactly the
+            deterministic step.
     """
 
     field: Field
@@ -90,6 +98,13 @@ class EnvParams:
     integrator: str = static(default="rk4")
     substeps: int | None = static(default=None)
     charge_partial_step: bool = static(default=False)
+    translational_diffusion: Any = None
+    rotational_diffusion: Any = None
+
+    @property
+    def stochastic(self) -> bool:
+        """Whether the steps draw noise (a diffusion coefficient is given): static."""
+        return self.translational_diffusion is not None or self.rotational_diffusion is not None
 
     def __post_init__(self):
         if not isinstance(self.resolution, tuple) or len(self.resolution) != 2:
@@ -108,6 +123,11 @@ class EnvParams:
         for name in ("reward_step", "reward_goal", "boundary_penalty_multiplier",
                      "timeout_penalty_multiplier"):
             _checks.finite(name, getattr(self, name))
+        for name in ("translational_diffusion", "rotational_diffusion"):
+            value = _checks.concrete(getattr(self, name))
+            if value is not None and not (np.all(np.isfinite(value)) and np.all(value >= 0)):
+                raise ValueError(f"{name} must be a finite number >= 0 (or None: no noise), "
+                                 f"got {getattr(self, name)!r}")
         domain = [_checks.concrete(v) for v in self.domain] if len(self.domain) == 4 else None
         if domain is None:
             raise ValueError(f"domain must be (x_min, x_max, y_min, y_max), got {self.domain!r}")
@@ -294,7 +314,8 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     """Moves the particle for one step at the heading of ``action``.
 
     Args:
-        key: PRNG key (unused by the deterministic dynamics; kept for the gymnax signature).
+        key: PRNG key of the step's noise (``stochastic`` params; unused otherwise, as in
+            gymnax's signature). Give every agent its own.
         state: the current state (of an episode that has not ended).
         action: integer heading index m in [0, n_headings).
         params: the environment.
@@ -305,18 +326,33 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
         without termination, and ``info`` holds ``arrived`` and ``left_domain`` (bools) and
         ``arrival_time`` (the exact time the target ball was entered, inf if it was not).
     """
-    del key
-    direction = dynamics.heading(heading_of(action, params))
+    psi = heading_of(action, params)
     h = params.dt / params.substeps
     target = jnp.asarray(params.target, dtype=jnp.float32)
+    if params.stochastic:
+        def kick(diffusion):
+            return jnp.sqrt(2.0 * h * (0.0 if diffusion is None else diffusion))
+
+        kick_t, kick_r = kick(params.translational_diffusion), kick(params.rotational_diffusion)
 
     def substep(carry, index):
-        position, velocity, arrived, left, fraction = carry
+        position, velocity, arrived, left, fraction, theta = carry
         done = arrived | left
+        direction = dynamics.heading(theta)
+        if params.stochastic:  # the orientation moved: the velocity here is not the last end's
+            velocity = dynamics.velocity(params.field, position, direction, params.v0)
         # The end velocity serves twice: for the in-step arrival and as the next k1.
         next_position, next_velocity, hit, hit_fraction, entry = dynamics.move_into_ball(
             params.field, position, direction, params.v0, h, target, params.target_radius,
             velocity, params.integrator)
+        if params.stochastic:
+            noise = jax.random.normal(jax.random.fold_in(key, index), (3,))
+            next_position = next_position + kick_t * noise[:2]
+            # Arrival is judged on the substep's chord (the Hermite curve when D_t = 0).
+            hit, hit_fraction, entry = dynamics.first_entry(
+                position, next_position, target, params.target_radius,
+                (velocity, next_velocity) if params.integrator == "rk4" else None, h)
+            theta = theta + kick_r * noise[2]
         hit = hit & ~done
         exits = ~done & ~hit & _outside(next_position, params)
         # Where the path leaves, it ends on the boundary (not wherever the substep overshot).
@@ -324,11 +360,12 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
                                   next_position)
         position = jnp.where(done, position, jnp.where(hit, entry, next_position))
         fraction = jnp.where(hit, (index + hit_fraction) / params.substeps, fraction)
-        return (position, next_velocity, arrived | hit, left | exits, fraction), None
+        return (position, next_velocity, arrived | hit, left | exits, fraction, theta), None
 
-    velocity = dynamics.velocity(params.field, state.position, direction, params.v0)
-    initial = (state.position, velocity, jnp.bool_(False), jnp.bool_(False), jnp.float32(1.0))
-    (position, _, arrived, left, fraction), _ = jax.lax.scan(
+    velocity = dynamics.velocity(params.field, state.position, dynamics.heading(psi), params.v0)
+    initial = (state.position, velocity, jnp.bool_(False), jnp.bool_(False), jnp.float32(1.0),
+               jnp.asarray(psi, dtype=jnp.float32))
+    (position, _, arrived, left, fraction, orientation), _ = jax.lax.scan(
         substep, initial, jnp.arange(params.substeps)
     )
     used = jnp.where(arrived, fraction, 1.0)
@@ -348,6 +385,7 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
         "arrived": arrived,
         "left_domain": left,
         "arrival_time": jnp.where(arrived, next_state.time, jnp.inf),
+        "orientation": orientation,  # at the step's end: psi without rotational noise
     }
     return cell_index(position, params), next_state, reward, terminated, truncated, info
 

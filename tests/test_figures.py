@@ -264,11 +264,11 @@ def test_write_figure_writes_png_and_pdf_atomically(tmp_path):
 
 
 def test_missing_corrupt_and_foreign_results_name_the_path(tmp_path, runs):
-    with pytest.raises(ValueError, match=r"no training result for linear-I at .*result\.pkl"):
+    with pytest.raises(ValueError, match=r"no training result for linear-I at .*result\.apnjax"):
         figures.fig3a(tmp_path)
     corrupt = storage.result_path(tmp_path, "linear-I")
     corrupt.parent.mkdir(parents=True)
-    corrupt.write_bytes(b"\x80\x05 this is not a pickle")
+    corrupt.write_bytes(b"PK\x03\x04 this is not a zip")
     with pytest.raises(ValueError, match=str(corrupt)):
         figures.fig3a(tmp_path)
     corrupt.write_bytes(pickle.dumps({"something": "else"}))

@@ -48,6 +48,18 @@ def episode_start(key: Array, cfg: TrainConfig) -> tuple[Array, environment.EnvS
     return obs, state._replace(position=position)
 
 
+def _env_key_axis(env_params) -> int | None:
+    return 0 if env_params.stochastic else None
+
+
+def _env_keys(key: Array, count: int, env_params):
+    """Keys for ``count`` vmapped env steps: one each for noisy steps (apart from the key
+    of the actions), the one key otherwise (deterministic steps do not read it)."""
+    if not env_params.stochastic:
+        return key
+    return jax.random.split(jax.random.fold_in(key, 3), count)
+
+
 def _episode_starts(key: Array, cfg: TrainConfig, count: int):
     """``count`` independent ``episode_start`` draws."""
     return jax.vmap(episode_start, in_axes=(0, None))(jax.random.split(key, count), cfg)
@@ -97,7 +109,7 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
     episodes, slots, max_steps = cfg.episodes_per_update, cfg.paper_slots, env_params.max_steps
     # Every episode's start, drawn once: the loop only looks its slot's up.
     starts_obs, starts_state = _episode_starts(jax.random.fold_in(key, 2), cfg, episodes)
-    step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
+    step = jax.vmap(environment.step, in_axes=(_env_key_axis(env_params), 0, 0, None))
 
     def keep_going(carry):
         return cell_batch.loop_count((carry["finished"] < episodes).astype(jnp.int32), axes) > 0
@@ -108,7 +120,7 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
         active = episode >= 0
         action, _ = _sample(action_key, actor, params, carry["obs"])
         obs, state, reward, terminated, truncated, info = step(
-            key, carry["state"], action, env_params
+            _env_keys(key, slots, env_params), carry["state"], action, env_params
         )
         where = (jnp.where(active, episode, episodes), t)  # idle slots write nowhere
         done = active & (terminated | truncated)
@@ -230,7 +242,7 @@ def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
         (the pool after the last step, the ``Transitions``).
     """
     env_params = cfg.env
-    step = jax.vmap(environment.step, in_axes=(None, 0, 0, None))
+    step = jax.vmap(environment.step, in_axes=(_env_key_axis(env_params), 0, 0, None))
     if cfg.n_envs * cfg.n_steps >= env_params.n_cells:
         # More forward passes than cells: evaluate the policy of every cell once (the
         # parameters do not change during the rollout) and look it up.
@@ -244,8 +256,8 @@ def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
 
     def one_step(pool, step_key):
         action, log_prob = _sample_from(step_key, log_policy(pool.obs))
-        obs, state, reward, terminated, truncated, info = step(step_key, pool.state, action,
-                                                                env_params)
+        obs, state, reward, terminated, truncated, info = step(
+            _env_keys(step_key, cfg.n_envs, env_params), pool.state, action, env_params)
         done = terminated | truncated
         episode_return = pool.episode_return + reward
         record = Transitions(pool.obs, action, log_prob, reward, done,

@@ -155,7 +155,7 @@ def make_train(
             )
             action = jnp.where(explore_draw < exploration, random_action, jnp.argmax(q[obs]))
             next_obs, next_state, reward, terminated, truncated, info = env.step(
-                step_key, state, action, params
+                jax.random.fold_in(step_key, 1), state, action, params
             )
             bootstrap = jnp.where(terminated, 0.0, discount * jnp.max(q[next_obs]))
             q = q.at[obs, action].add(learning_rate * (reward + bootstrap - q[obs, action]))
