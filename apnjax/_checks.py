@@ -34,6 +34,20 @@ def positive(name: str, value) -> None:
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
 
 
+def non_negative(name: str, value) -> None:
+    """Raises ``ValueError`` unless ``value`` is finite and >= 0."""
+    array = concrete(value)
+    if array is not None and not (np.all(np.isfinite(array)) and np.all(array >= 0)):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+
+def target_radius(name: str, value, *, point_allowed: bool = False) -> None:
+    """The one contract for a target's radius: a ball of radius > 0 wherever a flight must
+    enter it (the environment, ``hj``, ``certified``); ``exact`` and the planners, which can
+    end on a point (a closed form, a line crossing), also take 0 (``point_allowed``)."""
+    (non_negative if point_allowed else positive)(name, value)
+
+
 def finite(name: str, value) -> None:
     """Raises ``ValueError`` if ``value`` holds NaN or inf."""
     array = concrete(value)

@@ -257,6 +257,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     from apnjax import PRESETS
+    from apnjax.presets import TRAINING_MODES
 
     parser = argparse.ArgumentParser(prog="apnjax", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command")
@@ -270,7 +271,7 @@ def _parser() -> argparse.ArgumentParser:
     learn = commands.add_parser("train", help="train seeds of a preset (the default command)")
     learn.add_argument("preset", nargs="?", default=None, choices=PRESETS,
                        help="the preset to train (default: linear-I)")
-    learn.add_argument("--mode", default=None, choices=("fast", "paper"),
+    learn.add_argument("--mode", default=None, choices=TRAINING_MODES,
                        help="training recipe (default: fast)")
     learn.add_argument("--seeds", type=int, default=None, help="independent seeds (default: 4)")
     learn.add_argument("--updates", type=int, default=None,

@@ -119,15 +119,12 @@ class EnvParams:
         _checks.one_of("integrator", self.integrator, dynamics.INTEGRATORS)
         _checks.positive("dt", self.dt)
         _checks.positive("v0", self.v0)
-        _checks.positive("target_radius", self.target_radius)
+        _checks.target_radius("target_radius", self.target_radius)
         for name in ("reward_step", "reward_goal", "boundary_penalty_multiplier",
                      "timeout_penalty_multiplier"):
             _checks.finite(name, getattr(self, name))
         for name in ("translational_diffusion", "rotational_diffusion"):
-            value = _checks.concrete(getattr(self, name))
-            if value is not None and not (np.all(np.isfinite(value)) and np.all(value >= 0)):
-                raise ValueError(f"{name} must be a finite number >= 0 (or None: no noise), "
-                                 f"got {getattr(self, name)!r}")
+            _checks.non_negative(name, getattr(self, name))  # None (no noise) passes
         domain = [_checks.concrete(v) for v in self.domain] if len(self.domain) == 4 else None
         if domain is None:
             raise ValueError(f"domain must be (x_min, x_max, y_min, y_max), got {self.domain!r}")

@@ -43,7 +43,7 @@ from apnjax.baselines import planners
 from apnjax.env import EnvParams
 from apnjax.evaluation import refly
 from apnjax.optimal.reference import Reference, convergence_text, optimal_reference
-from apnjax.presets import PRESETS, TRAINING_MODES, preset
+from apnjax.presets import PRESETS, preset
 from apnjax.storage import atomic_write
 from apnjax.training import train
 
@@ -71,7 +71,6 @@ class Settings:
     qlearning_seeds: int
 
     def __post_init__(self):
-        _checks.one_of("mode", self.mode, TRAINING_MODES)
         _checks.integer_at_least("seeds", self.seeds, 1)
         if self.n_updates is not None:
             _checks.integer_at_least("n_updates", self.n_updates, 1)

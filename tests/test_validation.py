@@ -84,3 +84,19 @@ def test_checks_skip_traced_values():
     # Tracers are not checked (and must not raise), even for values that would be invalid.
     out = jax.vmap(arrival)(jnp.array([0.1, -1.0]), jnp.array([0.1, 0.0]))
     assert out.shape == (2,)
+
+
+def test_one_target_radius_contract_ball_for_flights_point_for_closed_forms():
+    from apnjax import baselines, fields, optimal
+
+    field, box = fields.linear(0.3), (-0.15, 5.15, -0.15, 5.15)
+    # A point target: exact and the planners end on it.
+    assert optimal.exact(field, (0, 0), (5, 5), radius=0.0).time > 0
+    assert baselines.dijkstra(field, box, (0, 0), (5, 5), 0.25, target_radius=0.0).followed_time > 0
+    # A flight must enter a ball: radius 0 is refused by name, before anything runs.
+    for call in (lambda: optimal.hj(field, box, (0, 0), (5, 5), radius=0.0),
+                 lambda: optimal.certified(field, box, (0, 0), (5, 5), radius=0.0)):
+        with pytest.raises(ValueError, match="radius must be a finite number > 0"):
+            call()
+    with pytest.raises(ValueError, match="radius must be a finite number >= 0"):
+        optimal.exact(field, (0, 0), (5, 5), radius=-1.0)

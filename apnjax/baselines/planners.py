@@ -295,11 +295,6 @@ def _fly(field, waypoints, normals, n_waypoints, start, v0, dt, target_radius, m
     return time, steps, arrived, positions
 
 
-def _non_negative(name: str, value) -> None:
-    if not (np.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-
-
 def _next_power_of_two(n: int) -> int:
     return 1 << max(0, (n - 1).bit_length())
 
@@ -330,7 +325,7 @@ def follow(
     """
     _checks.positive("dt", dt)
     _checks.positive("max_time", max_time)
-    _non_negative("target_radius", target_radius)
+    _checks.target_radius("target_radius", target_radius, point_allowed=True)
     waypoints = np.asarray(waypoints, dtype=np.float32).reshape(-1, 2)
     count = len(waypoints)
     if count == 0:
@@ -404,7 +399,7 @@ def plan(
     if follow_dt is not None:
         _checks.positive("follow_dt", follow_dt)
     _checks.positive("max_time_factor", max_time_factor)
-    _non_negative("target_radius", target_radius)
+    _checks.target_radius("target_radius", target_radius, point_allowed=True)
     graph = lattice(field, domain, h, v0=v0, neighbours=neighbours)
     nodes, planned_time = shortest_path(
         graph, graph.nearest(start), graph.nearest(target), method

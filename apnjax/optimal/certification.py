@@ -143,7 +143,7 @@ def certified(
     lower, upper = _domain_box(domain)
     _checks.point_in_box("start", start, lower, upper)
     _checks.point_in_box("target", target, lower, upper)
-    _checks.positive("radius", radius)
+    _checks.target_radius("radius", radius)
     _checks.positive("v0", v0)
     for method in methods:
         _checks.one_of("methods", method, METHODS)

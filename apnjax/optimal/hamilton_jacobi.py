@@ -271,7 +271,7 @@ def hj(
     lower, upper = _domain_box(domain)
     _checks.point_in_box("start", start, lower, upper)
     _checks.point_in_box("target", target, lower, upper)
-    _checks.positive("radius", radius)
+    _checks.target_radius("radius", radius)
     _checks.positive("v0", v0)
     _checks.one_of("accuracy", accuracy, ACCURACIES)
     shape = _grid_shape(grid)

@@ -495,9 +495,7 @@ def exact(
     target = _validated_point("target", target)
     _checks.positive("v0", v0)
     v0 = float(v0)
-    _checks.finite("radius", radius)
-    if not radius >= 0:
-        raise ValueError(f"radius must be a finite number >= 0, got {radius!r}")
+    _checks.target_radius("radius", radius, point_allowed=True)
     radius = float(radius)
     _checks.integer_at_least("samples", samples, 2)
 
