@@ -71,7 +71,8 @@ class EnvParams:
         charge_partial_step: if true, the step that reaches the target costs reward_step times
             the fraction of it actually used, so the return measures the continuous travel
             time; the paper charges the whole step (false).
-        translational_diffusion: D_t >= 0, or None (default: no noise). The position gets
+        translational_diffusion: D_t >= 0, or None (default: no noise). With noise the
+            automatic substeps are at least ``NOISY_SUBSTEPS``. The position gets
             sqrt(2 D_t) dW: per substep of length h a Gaussian kick of variance 2 D_t h in
             each coordinate (Euler-Maruyama; strong order 1, the noise being additive).
         rotational_diffusion: D_r >= 0, or None (default). The chosen heading psi is the
@@ -114,7 +115,10 @@ class EnvParams:
         _checks.integer_at_least("n_headings", self.n_headings, 2)
         _checks.integer_at_least("max_steps", self.max_steps, 1)
         if self.substeps is None:
-            object.__setattr__(self, "substeps", self._resolving_substeps(required=True))
+            substeps = self._resolving_substeps(required=True)
+            if self.stochastic:
+                substeps = max(substeps, NOISY_SUBSTEPS)
+            object.__setattr__(self, "substeps", substeps)
         _checks.integer_at_least("substeps", self.substeps, 1)
         _checks.one_of("integrator", self.integrator, dynamics.INTEGRATORS)
         _checks.positive("dt", self.dt)
@@ -201,6 +205,16 @@ class EnvParams:
         x_min, x_max, y_min, y_max = self.domain
         nx, ny = self.resolution
         return jnp.array([(x_max - x_min) / nx, (y_max - y_min) / ny])
+
+
+# Automatic substeps of a noisy step, at least. Arrival is detected on each substep's chord,
+# so a Brownian path that dips into the ball between two substep ends is missed, and the
+# orientation only diffuses from the second substep on. Measured (benchmarks/noise_arrival.py,
+# still fluid, aim-at-target policy, dt = 0.1, 4,000 episodes): the mean arrival time at 1 / 4
+# / 16 substeps lies +1.0% / +0.44% / +0.21% above 64 substeps with D_t = 0.05, and 1 substep
+# arrives 0.4% early with D_r = 0.1 (its orientation never diffuses); from 2 substeps on the
+# D_r bias is within the Monte-Carlo error (0.09%).
+NOISY_SUBSTEPS = 16
 
 
 class UnresolvedFieldWarning(UserWarning):

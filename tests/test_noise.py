@@ -133,3 +133,11 @@ def test_noisy_training_gives_every_environment_its_own_noise():
                                                          deterministic))(
         jax.random.key(2), rollouts.new_pool(jax.random.key(1), deterministic))
     assert np.unique(np.asarray(pool.state.position[:, 0])).size < cfg.n_envs
+
+
+def test_automatic_substeps_resolve_the_noise():
+    base = dict(field=fields.linear(0.6), domain=(-0.15, 5.15, -0.15, 5.15), start=(0.0, 0.0),
+                target=(5.0, 5.0), target_radius=0.1, dt=0.1)
+    assert EnvParams(**base).substeps == 1
+    assert EnvParams(**base, rotational_diffusion=0.1).substeps == env.NOISY_SUBSTEPS
+    assert EnvParams(**base, rotational_diffusion=0.1, substeps=2).substeps == 2
