@@ -55,10 +55,39 @@ def _resolve(name: str, *, trusted: bool = True):
     module, _, qualname = name.partition(":")
     if trusted and module.split(".")[0] not in _TRUSTED_MODULES:
         raise ValueError(f"refusing to rebuild {name}: not an apnjax, optax or flax class")
-    obj = importlib.import_module(module)
-    for part in qualname.split("."):
-        obj = getattr(obj, part)
-    return obj
+    try:
+        obj = importlib.import_module(module)
+        for part in qualname.split("."):
+            obj = getattr(obj, part)
+        return obj
+    except (ImportError, AttributeError):
+        # An apnjax class that moved to another module since the file was written is found
+        # by its name.
+        moved = _apnjax_classes().get(qualname) if module.split(".")[0] == "apnjax" else None
+        if moved is None:
+            raise
+        return moved
+
+
+def _apnjax_classes() -> dict:
+    """Every class defined in an apnjax module, by qualified name."""
+    import inspect
+    import pkgutil
+
+    import apnjax
+
+    found = {}
+    for info in pkgutil.walk_packages(apnjax.__path__, prefix="apnjax."):
+        if info.name.endswith("__main__"):  # importing it would run the command line
+            continue
+        try:
+            module = importlib.import_module(info.name)
+        except ImportError:  # an optional extra's adapter (gymnax, gymnasium) not installed
+            continue
+        for _, cls in inspect.getmembers(module, inspect.isclass):
+            if cls.__module__ == module.__name__:
+                found[cls.__qualname__] = cls
+    return found
 
 
 def _encode(x, arrays: list):
@@ -235,6 +264,7 @@ def load(path):
         ValueError: the file is missing, truncated or damaged, not an apnjax result, or of
             another format version (the message names the file and the version).
     """
+    from apnjax import __version__
     from apnjax.training import TrainResult
 
     meta, blob = _read(path)
@@ -242,7 +272,8 @@ def load(path):
         arrays = serialization.msgpack_restore(blob)
         return TrainResult(*_decode(meta["result"], arrays))
     except (ValueError, TypeError, KeyError, ImportError, AttributeError) as error:
-        raise ValueError(f"{os.fspath(path)!r} is not a readable apnjax training result: "
+        raise ValueError(f"{os.fspath(path)!r} (written by apnjax {meta.get('apnjax')}, this is "
+                         f"{__version__}) is not a readable apnjax training result: "
                          f"{error}") from error
 
 

@@ -170,3 +170,25 @@ def test_checkpoint_arguments_are_checked_before_training(tmp_path):
         training.train(_fast(), seeds=1, progress=False, checkpoint_dir=tmp_path / "a")
     with pytest.raises(ValueError, match="no checkpoint"):
         training.resume(tmp_path, progress=False)
+
+
+def test_a_class_that_moved_since_the_file_was_written_still_loads(result, tmp_path):
+    path = tmp_path / "run.apnjax"
+    storage.save(result, path)
+    with zipfile.ZipFile(path) as archive:
+        meta = archive.read("meta.json").decode()
+        arrays = archive.read("arrays.msgpack")
+    # As if written when TrainConfig lived in a module that no longer exists.
+    moved = meta.replace('"apnjax.config:TrainConfig"', '"apnjax.old_config:TrainConfig"')
+    assert moved != meta
+    with zipfile.ZipFile(tmp_path / "moved.apnjax", "w") as archive:
+        archive.writestr("meta.json", moved)
+        archive.writestr("arrays.msgpack", arrays)
+    loaded = storage.load(tmp_path / "moved.apnjax")
+    assert type(loaded.config).__name__ == "TrainConfig"
+    gone = meta.replace('"apnjax.config:TrainConfig"', '"apnjax.config:NoSuchConfig"')
+    with zipfile.ZipFile(tmp_path / "gone.apnjax", "w") as archive:
+        archive.writestr("meta.json", gone)
+        archive.writestr("arrays.msgpack", arrays)
+    with pytest.raises(ValueError, match=r"gone.apnjax.*written by apnjax 0\.1\.0"):
+        storage.load(tmp_path / "gone.apnjax")
