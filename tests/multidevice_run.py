@@ -1,6 +1,6 @@
 """Runs a small training on several devices or processes; driven by ``test_sharding.py``.
 
-``python multidevice_run.py devices OUT``: under
+``python multidevice_run.py devices OUT [MODES]``: under
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, trains on both fake CPU devices and
 on one, and checks them against each other here (the sharding is only visible in-process).
 ``python multidevice_run.py process RANK N PORT OUT``: one of N processes of a
@@ -23,11 +23,11 @@ def _devices_of(result) -> int:
     return len(jax.tree.leaves(result.state.actor.params)[0].sharding.device_set)
 
 
-def on_two_devices(out: str) -> None:
+def on_two_devices(out: str, modes: str = "fast,paper") -> None:
     assert len(jax.devices()) == 2, jax.devices()
     assert len(sharding.seed_mesh(3).devices) == 1  # 3 seeds do not split over 2 devices
     assert len(sharding.seed_mesh(4).devices) == 2
-    for cfg in (_fast(), _paper()):
+    for cfg in [{"fast": _fast, "paper": _paper}[mode]() for mode in modes.split(",")]:
         one = training.train(cfg, seeds=4, key=3, progress=False, devices=jax.devices()[:1])
         two = training.train(cfg, seeds=4, key=3, progress=False)
         assert (_devices_of(one), _devices_of(two)) == (1, 2)
@@ -60,6 +60,6 @@ def in_process(rank: int, processes: int, port: str, out: str) -> None:
 
 if __name__ == "__main__":
     if sys.argv[1] == "devices":
-        on_two_devices(sys.argv[2])
+        on_two_devices(*sys.argv[2:4])
     else:
         in_process(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5])

@@ -58,6 +58,7 @@ def test_paper_screen_imports_against_the_current_api():
     assert callable(screen.main)
 
 
+@pytest.mark.slow
 def test_paper_profile_times_an_update_and_its_optimiser_step():
     profile = _script("paper_profile")
     assert profile.whole_update(seeds=1, updates=1, skip_optimiser=True) > 0

@@ -109,7 +109,7 @@ def test_your_own_field_from_the_command_line_trains_and_gets_its_optimum(tmp_pa
     flow = _field_file(tmp_path / "flow.npz", fx=np.full((21, 11), 0.3), fy=np.zeros((21, 11)),
                        x=x, y=y)
     places = ["--start", "0.3", "0.5", "--target", "1.5", "0.5", "--dt", "0.1"]
-    assert cli.main(["optimal", "--field", flow, *places]) == 0
+    assert cli.main(["optimal", "--field", flow, *places, "--grid", "41"]) == 0
     out = capsys.readouterr().out
     # A uniform flow along the line: T* = (distance - radius) / (v0 + 0.3).
     time = float(out.split("T* = ")[1].split()[0])
@@ -159,12 +159,20 @@ def _tensorboard_scalars(folder):
 
 def test_training_curves_go_to_tensorboard(tmp_path):
     pytest.importorskip("tensorboardX")
+    from test_train import _fast
+
+    from apnjax import training
+    from apnjax.curve_log import tensorboard
+
     logdir = tmp_path / "tb"
-    assert cli.main(["train", "--updates", "40", "--seeds", "2", "--quiet",
-                     "--tensorboard", str(logdir)]) == 0
+    log = tensorboard(logdir)
+    training.train(_fast(), seeds=2, progress=False, on_curve=log)  # curve points at 2 and 4
+    log.close()
     scalars = _tensorboard_scalars(logdir)
     steps = sorted({step for tag, step, _ in scalars if tag == "greedy/reached_fraction"})
-    assert steps == [20, 40]
+    assert steps == [2, 4]
+    with pytest.raises(SystemExit):  # the command line takes the folder too
+        cli.main(["train", "--tensorboard"])
     tags = {tag for tag, _, _ in scalars}
     assert {"episodes/mean_return", "rollout/agent_steps", "greedy/reached_fraction"} <= tags
     fractions = [v for tag, _, v in scalars if tag == "greedy/reached_fraction"]

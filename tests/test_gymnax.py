@@ -48,10 +48,11 @@ def test_steps_equal_the_pure_environment_until_the_first_reset():
     params = preset("linear-I").env
     env = GymnaxNavigation(params)
     obs, rewards, dones, actions = _random_rollout(env, params, n_envs=4, n_steps=30)
+    step = jax.jit(core.step)
     for agent in range(4):
         _, state = core.reset(jax.random.key(0), params)
         for t in range(30):
-            cell, state, reward, terminated, truncated, _ = core.step(
+            cell, state, reward, terminated, truncated, _ = step(
                 jax.random.key(0), state, actions[agent, t], params)
             if bool(dones[agent, t]):
                 break  # gymnax has reset: the next observation belongs to a new episode

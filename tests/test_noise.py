@@ -96,7 +96,7 @@ def test_a_negative_or_nan_diffusion_is_refused_by_name():
         dataclasses.replace(STILL, rotational_diffusion=float("nan"))
 
 
-@pytest.mark.parametrize("mode", ["fast", "paper"])
+@pytest.mark.parametrize("mode", ["fast", pytest.param("paper", marks=pytest.mark.slow)])
 def test_training_with_zero_diffusion_equals_deterministic_training(mode):
     from test_train import _fast, _host, _leaves_equal, _paper
 

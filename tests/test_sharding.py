@@ -30,9 +30,11 @@ def test_seed_mesh_checks_its_arguments():
         sharding.seed_mesh(2, devices=["cpu"])
 
 
-def test_two_devices_give_the_one_device_result(tmp_path):
+# Paper mode's multi-device run is the slow suite's: the default one checks fast mode.
+@pytest.mark.parametrize("mode", ["fast", pytest.param("paper", marks=pytest.mark.slow)])
+def test_two_devices_give_the_one_device_result(tmp_path, mode):
     out = tmp_path / "ok"
-    subprocess.run([sys.executable, str(RUNNER), "devices", str(out)], check=True,
+    subprocess.run([sys.executable, str(RUNNER), "devices", str(out), mode], check=True,
                    env=_environment(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
                    cwd=RUNNER.parent, timeout=600)
     assert out.read_text() == "ok"
@@ -45,7 +47,7 @@ def _free_port() -> int:
 
 
 def test_two_processes_give_the_one_process_result(tmp_path):
-    out, port = tmp_path / "result.pkl", str(_free_port())
+    out, port = tmp_path / "result.apnjax", str(_free_port())
     workers = [subprocess.Popen([sys.executable, str(RUNNER), "process", str(rank), "2", port,
                                  str(out)], env=_environment(), cwd=RUNNER.parent)
                for rank in range(2)]
