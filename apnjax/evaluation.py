@@ -53,6 +53,11 @@ class Evaluation(NamedTuple):
             arc length (nan without a reference).
         max_distance: the largest distance of the re-flown path to the reference path (nan
             without).
+        mean_arrival_time: the greedy policy's mean arrival time over ``episodes`` noisy
+            episodes of its arriving episodes (a stochastic environment; nan if none
+            arrives); in a deterministic one the re-flown arrival time.
+        arrival_time_error: its standard error (0 in a deterministic environment).
+        arrival_fraction: the fraction of those episodes that arrive (deterministic: 0 or 1).
     """
 
     reached: Array
@@ -67,6 +72,9 @@ class Evaluation(NamedTuple):
     relative_time_gap: np.ndarray
     mean_distance: np.ndarray
     max_distance: np.ndarray
+    mean_arrival_time: np.ndarray
+    arrival_time_error: np.ndarray
+    arrival_fraction: np.ndarray
 
 
 @functools.partial(jax.jit, static_argnames="batch_ndim")
@@ -108,6 +116,40 @@ def refly(trajectories: Trajectory, env_params, refinement: int = 16) -> Traject
     return _refly(trajectories, fine, batch_ndim=np.ndim(trajectories.length))
 
 
+@functools.partial(jax.jit, static_argnames=("batch_ndim", "episodes"))
+def _noisy_arrival_times(params, cfg: TrainConfig, batch_ndim: int, episodes: int) -> Array:
+    """(batch..., episodes) arrival times (inf: not arrived) of the greedy policy."""
+    actor = cell_batch.networks_for(cfg).actor
+    keys = jax.random.split(jax.random.key(1), episodes)
+
+    def one(variables):
+        def policy(key, obs):
+            del key
+            return jax.numpy.argmax(actor.apply(variables, obs)).astype(jax.numpy.int32)
+
+        def episode(key):
+            return environment.rollout(key, cfg.env, policy).arrival_time
+
+        return jax.vmap(episode)(keys)
+
+    for _ in range(batch_ndim):
+        one = jax.vmap(one)
+    return one(params)
+
+
+def _monte_carlo(times: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(mean arrival time of the arriving, its standard error, arriving fraction)."""
+    arrived = np.isfinite(times)
+    count = arrived.sum(axis=-1)
+    finite = np.where(arrived, times, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, finite.sum(axis=-1) / count, np.nan)
+        spread = np.sqrt(np.where(arrived, (times - mean[..., None]) ** 2, 0.0).sum(axis=-1)
+                         / np.maximum(count - 1, 1))
+        error = np.where(count > 1, spread / np.sqrt(count), np.nan)
+    return mean, error, count / times.shape[-1]
+
+
 def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
     """``optimality_gap`` of every trajectory of a batch: (gap, mean, max distance) arrays."""
     batch_shape = np.shape(trajectories.length)
@@ -123,7 +165,8 @@ def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
                  for name in ("relative_time_gap", "mean_distance", "max_distance"))
 
 
-def evaluate(result_or_params, config=None, reference=None, refinement: int = 16) -> Evaluation:
+def evaluate(result_or_params, config=None, reference=None, refinement: int = 16,
+             episodes: int = 1000) -> Evaluation:
     """Rolls out the greedy policy of a training result or of actor parameters.
 
     Args:
@@ -137,6 +180,9 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
             (``apnjax.optimal.exact`` or ``hj``) or a pair ``(time, path)``.
         refinement: the greedy action sequences are flown again with this many times the
             environment's substeps; the gap is measured on the re-flown paths.
+        episodes: in a stochastic environment (``translational_diffusion`` or
+            ``rotational_diffusion`` given) the greedy policy also flies this many noisy
+            episodes per seed: ``mean_arrival_time``, its error and ``arrival_fraction``.
 
     Returns:
         An ``Evaluation`` with the parameters' leading axes.
@@ -154,12 +200,22 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
     trajectories = _greedy(params, cfg, batch_ndim=networks.table(params).ndim - 2)
     reflown = refly(trajectories, cfg.env, refinement)
     gap, mean_distance, max_distance = _compare(reflown, reference)
+    batch_ndim = networks.table(params).ndim - 2
+    if cfg.env.stochastic:
+        _checks.integer_at_least("episodes", episodes, 2)
+        mean, error, fraction = _monte_carlo(np.asarray(
+            _noisy_arrival_times(params, cfg, batch_ndim=batch_ndim, episodes=episodes)))
+    else:
+        mean = np.asarray(reflown.arrival_time, dtype=float)
+        error = np.zeros_like(mean)
+        fraction = np.isfinite(mean).astype(float)
     return Evaluation(
         reached=trajectories.arrived, arrival_time=trajectories.arrival_time,
         steps=trajectories.length, left_domain=trajectories.left_domain,
         path=trajectories.positions, trajectory=trajectories,
         reflown_reached=reflown.arrived, reflown_time=reflown.arrival_time, reflown=reflown,
         relative_time_gap=gap, mean_distance=mean_distance, max_distance=max_distance,
+        mean_arrival_time=mean, arrival_time_error=error, arrival_fraction=fraction,
     )
 
 

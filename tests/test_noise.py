@@ -141,3 +141,32 @@ def test_automatic_substeps_resolve_the_noise():
     assert EnvParams(**base).substeps == 1
     assert EnvParams(**base, rotational_diffusion=0.1).substeps == env.NOISY_SUBSTEPS
     assert EnvParams(**base, rotational_diffusion=0.1, substeps=2).substeps == 2
+
+
+def test_evaluate_in_a_noisy_environment_reports_the_monte_carlo_arrival():
+    from test_train import _fast
+
+    import apnjax
+    from apnjax import training
+
+    result = training.train(_fast(n_updates=20, curve_every=10), seeds=2, progress=False)
+    plain = apnjax.evaluate(result)
+    np.testing.assert_array_equal(plain.arrival_time_error, 0.0)
+    # Zero noise: every one of the episodes is the greedy path itself.
+    zero_cfg = dataclasses.replace(result.config, env=dataclasses.replace(
+        result.config.env, translational_diffusion=0.0))
+    zero = apnjax.evaluate(result.params, config=zero_cfg, episodes=50)
+    arrived = np.isfinite(np.asarray(zero.arrival_time))
+    np.testing.assert_array_equal(zero.arrival_fraction, arrived.astype(float))
+    np.testing.assert_allclose(zero.mean_arrival_time[arrived],
+                               np.asarray(zero.arrival_time)[arrived], rtol=1e-6)
+    np.testing.assert_allclose(zero.arrival_time_error[arrived], 0.0, atol=1e-6)
+    noisy_cfg = dataclasses.replace(result.config, env=dataclasses.replace(
+        result.config.env, translational_diffusion=0.01))
+    noisy = apnjax.evaluate(result.params, config=noisy_cfg, episodes=200)
+    assert np.all((noisy.arrival_fraction >= 0) & (noisy.arrival_fraction <= 1))
+    some = noisy.arrival_fraction > 0.05
+    assert some.any() and arrived.any()  # the tiny box is learned in 20 updates
+    assert np.all(noisy.arrival_time_error[some] > 0)
+    with pytest.raises(ValueError, match="episodes"):
+        apnjax.evaluate(result.params, config=noisy_cfg, episodes=1)
