@@ -207,8 +207,8 @@ class EnvParams:
         return jnp.array([(x_max - x_min) / nx, (y_max - y_min) / ny])
 
 
-# Automatic substeps of a noisy step, at least. Arrival is detected on each substep's chord,
-# so a Brownian path that dips into the ball between two substep ends is missed, and the
+# Automatic substeps of a noisy step, at least. Arrival is detected on each substep's curve
+# between its two ends, so a Brownian path that dips into the ball between them is missed, and the
 # orientation only diffuses from the second substep on. Measured (benchmarks/noise_arrival.py,
 # still fluid, aim-at-target policy, dt = 0.1, 4,000 episodes): the mean arrival time at 1 / 4
 # / 16 substeps lies +1.0% / +0.44% / +0.21% above 64 substeps with D_t = 0.05, and 1 substep
@@ -346,24 +346,32 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
 
         kick_t, kick_r = kick(params.translational_diffusion), kick(params.rotational_diffusion)
 
+    psi = jnp.asarray(psi, dtype=jnp.float32)
+    heading = dynamics.heading(psi)  # deterministic steps hold it for every substep
+
     def substep(carry, index):
         position, velocity, arrived, left, fraction, theta = carry
         done = arrived | left
-        direction = dynamics.heading(theta)
-        if params.stochastic:  # the orientation moved: the velocity here is not the last end's
-            velocity = dynamics.velocity(params.field, position, direction, params.v0)
-        # The end velocity serves twice: for the in-step arrival and as the next k1.
-        next_position, next_velocity, hit, hit_fraction, entry = dynamics.move_into_ball(
-            params.field, position, direction, params.v0, h, target, params.target_radius,
-            velocity, params.integrator)
         if params.stochastic:
+            # The orientation moved: the velocity here is not the last end's.
+            direction = dynamics.heading(theta)
+            velocity = dynamics.velocity(params.field, position, direction, params.v0)
+            drift_end = dynamics.integrator(params.integrator)(
+                params.field, position, direction, params.v0, h, velocity)
+            next_velocity = dynamics.velocity(params.field, drift_end, direction, params.v0)
             noise = jax.random.normal(jax.random.fold_in(key, index), (3,))
-            next_position = next_position + kick_t * noise[:2]
-            # Arrival is judged on the substep's chord (the Hermite curve when D_t = 0).
+            next_position = drift_end + kick_t * noise[:2]
+            # Arrival is judged on the Hermite curve through the substep's (noisy) ends, the
+            # chord for Euler: with D_t = 0 exactly the deterministic test.
             hit, hit_fraction, entry = dynamics.first_entry(
                 position, next_position, target, params.target_radius,
                 (velocity, next_velocity) if params.integrator == "rk4" else None, h)
             theta = theta + kick_r * noise[2]
+        else:
+            # The end velocity serves twice: for the in-step arrival and as the next k1.
+            next_position, next_velocity, hit, hit_fraction, entry = dynamics.move_into_ball(
+                params.field, position, heading, params.v0, h, target, params.target_radius,
+                velocity, params.integrator)
         hit = hit & ~done
         exits = ~done & ~hit & _outside(next_position, params)
         # Where the path leaves, it ends on the boundary (not wherever the substep overshot).
@@ -373,9 +381,9 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
         fraction = jnp.where(hit, (index + hit_fraction) / params.substeps, fraction)
         return (position, next_velocity, arrived | hit, left | exits, fraction, theta), None
 
-    velocity = dynamics.velocity(params.field, state.position, dynamics.heading(psi), params.v0)
+    velocity = dynamics.velocity(params.field, state.position, heading, params.v0)
     initial = (state.position, velocity, jnp.bool_(False), jnp.bool_(False), jnp.float32(1.0),
-               jnp.asarray(psi, dtype=jnp.float32))
+               psi)
     (position, _, arrived, left, fraction, orientation), _ = jax.lax.scan(
         substep, initial, jnp.arange(params.substeps)
     )

@@ -123,12 +123,8 @@ def _noisy_arrival_times(params, cfg: TrainConfig, batch_ndim: int, episodes: in
     keys = jax.random.split(jax.random.key(1), episodes)
 
     def one(variables):
-        def policy(key, obs):
-            del key
-            return jax.numpy.argmax(actor.apply(variables, obs)).astype(jax.numpy.int32)
-
         def episode(key):
-            return environment.rollout(key, cfg.env, policy).arrival_time
+            return networks.greedy_rollout(actor, variables, cfg.env, key).arrival_time
 
         return jax.vmap(episode)(keys)
 

@@ -26,15 +26,12 @@ from apnjax.env import EnvParams
 def arrival_times(params: EnvParams, episodes: int, seed: int = 0) -> np.ndarray:
     """Arrival times (inf where the episode did not arrive) of the aim-at-target policy."""
     target = jnp.asarray(params.target, dtype=jnp.float32)
-    lower = jnp.array([params.domain[0], params.domain[2]])
-    nx, ny = params.resolution
-    cell = (jnp.array([params.domain[1], params.domain[3]]) - lower) / jnp.array([nx, ny])
+    centres = env.cell_centers(params)
 
     def policy(key, obs):
         del key
         # The centre of the observed cell: the policy sees what the agents see.
-        centre = lower + (jnp.array([obs // ny, obs % ny]) + 0.5) * cell
-        offset = target - centre
+        offset = target - centres[obs]
         angle = jnp.arctan2(offset[1], offset[0])
         return jnp.round(angle / (2 * jnp.pi) * params.n_headings).astype(jnp.int32) % \
             params.n_headings

@@ -118,13 +118,16 @@ def with_rows(module: nn.Module, variables, cells: Array) -> tuple[nn.Module, di
     return module.clone(n_cells=cells.shape[0]), with_table(variables, rows)
 
 
-def greedy_rollout(actor: Actor, actor_params, env_params: environment.EnvParams):
+def greedy_rollout(actor: Actor, actor_params, env_params: environment.EnvParams,
+                   key: Array | None = None):
     """Runs the greedy (argmax) policy once from the start.
 
     Args:
         actor: the policy network.
         actor_params: its variables.
         env_params: the environment.
+        key: the episode's PRNG key (default ``jax.random.key(0)``); only a noisy
+            environment reads it.
 
     Returns:
         An ``apnjax.env.Trajectory`` (the episode limit ends a policy that cycles).
@@ -133,4 +136,4 @@ def greedy_rollout(actor: Actor, actor_params, env_params: environment.EnvParams
         del key
         return jnp.argmax(actor.apply(actor_params, obs)).astype(jnp.int32)
 
-    return environment.rollout(jax.random.key(0), env_params, policy)
+    return environment.rollout(jax.random.key(0) if key is None else key, env_params, policy)
