@@ -1,6 +1,6 @@
 """apnjax: learn and certify minimum-time paths of active particles in flow and force fields."""
 
-from apnjax import baselines, config, dynamics, env, fields, optimal
+from apnjax import agents, baselines, config, dynamics, env, fields, optimal
 from apnjax.config import TrainConfig
 from apnjax.evaluation import evaluate
 from apnjax.presets import PRESETS, Preset, preset
@@ -9,7 +9,8 @@ from apnjax.storage import load, save
 from apnjax.training import make_train, resume, sweep, train
 
 __all__ = [
-    "PRESETS", "Preset", "TrainConfig", "baselines", "config", "dynamics", "env", "evaluate",
+    "PRESETS", "Preset", "TrainConfig", "agents", "baselines", "config", "dynamics", "env",
+    "evaluate",
     "fields", "load", "make_train", "optimal", "preset", "refine", "resume", "save", "sweep",
     "train",
 ]

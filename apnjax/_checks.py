@@ -64,6 +64,18 @@ def integer_at_least(name: str, value, minimum: int) -> None:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value}")
 
 
+def in_range(name: str, value, low: float, high: float, open_low: bool = False) -> None:
+    """Raises ``ValueError`` unless every entry of ``value`` lies in [low, high] (or
+    (low, high] with ``open_low``)."""
+    array = concrete(value)
+    if array is None:
+        return
+    below = (array <= low) if open_low else (array < low)
+    if (below | (array > high)).any() or not (array == array).all():
+        bracket = "(" if open_low else "["
+        raise ValueError(f"{name} must lie in {bracket}{low:g}, {high:g}], got {value!r}")
+
+
 def one_of(name: str, value, allowed) -> None:
     """Raises ``ValueError`` unless ``value`` is one of ``allowed``."""
     if value not in allowed:

@@ -1,6 +1,6 @@
 """The ``apnjax`` command line: demo, train, optimal, figure, reproduce.
 
-``apnjax`` alone runs ``apnjax train``: a short fast-mode training of a few seeds on the
+``apnjax`` alone runs ``apnjax train``: a short fast-recipe training of a few seeds on the
 linear-flow preset that prints the learned travel times against the optimum.
 """
 
@@ -52,7 +52,7 @@ def _resumed_run(args: argparse.Namespace) -> dict:
     except (OSError, ValueError) as error:
         raise ValueError(f"{args.resume} is not a checkpoint folder of `apnjax train "
                          f"--checkpoint` (no readable {_RUN_FILE}: {error})") from error
-    given = {"preset": args.preset, "mode": args.mode, "updates": args.updates,
+    given = {"preset": args.preset, "recipe": args.recipe, "updates": args.updates,
              "seeds": args.seeds, "key": args.key,
              "paper_reward": args.paper_reward or None}
     for name, value in given.items():
@@ -138,7 +138,7 @@ def _train(args: argparse.Namespace) -> int:
     else:
         own = _field_options(args)
         run = {"preset": None if own else args.preset or "linear-I",
-               "mode": args.mode or "fast", "field": own,
+               "recipe": args.recipe or "fast", "field": own,
                "updates": args.updates, "seeds": 4 if args.seeds is None else args.seeds,
                "key": 0 if args.key is None else args.key,
                "paper_reward": args.paper_reward}
@@ -149,19 +149,20 @@ def _train(args: argparse.Namespace) -> int:
         env = dataclasses.replace(_field_env(run["field"]),
                                   charge_partial_step=not run["paper_reward"])
         name = f"field {run['field']['file']}"
-        cfg = (config.fast if run["mode"] == "fast" else config.paper)(env, **changes)
+        cfg = config.recipe(run["recipe"], env, **changes)
     else:
-        chosen = preset(run["preset"], mode=run["mode"])
+        chosen = preset(run["preset"])
         env = dataclasses.replace(chosen.env, charge_partial_step=not run["paper_reward"])
         name = f"preset {chosen.name}"
-        cfg = config.from_preset(dataclasses.replace(chosen, env=env), **changes)
+        cfg = config.recipe(run["recipe"], dataclasses.replace(chosen, env=env), **changes)
     try:
         reference = optimal.exact(env.field, env.start, env.target, v0=env.v0,
                                   radius=env.target_radius).time
     except (TypeError, RuntimeError):  # no closed-form optimum here: see `apnjax optimal`
         reference = None
     reward = "paper reward (whole steps)" if run["paper_reward"] else "reward per time used"
-    print(f"{name}, {cfg.mode} mode, {run['seeds']} seeds, {cfg.n_updates} updates, {reward}")
+    print(f"{name}, {run['recipe']} recipe ({cfg.algorithm.name}), {run['seeds']} seeds, "
+          f"{cfg.n_updates} updates, {reward}")
     on_curve = None
     if args.tensorboard:
         from apnjax.curve_log import tensorboard
@@ -257,7 +258,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     from apnjax import PRESETS
-    from apnjax.presets import TRAINING_MODES
+    from apnjax.config import RECIPES
 
     parser = argparse.ArgumentParser(prog="apnjax", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command")
@@ -271,11 +272,12 @@ def _parser() -> argparse.ArgumentParser:
     learn = commands.add_parser("train", help="train seeds of a preset (the default command)")
     learn.add_argument("preset", nargs="?", default=None, choices=PRESETS,
                        help="the preset to train (default: linear-I)")
-    learn.add_argument("--mode", default=None, choices=TRAINING_MODES,
-                       help="training recipe (default: fast)")
+    learn.add_argument("--recipe", default=None, choices=tuple(RECIPES),
+                       help="training recipe: paper (the paper's A2C at its training length) "
+                            "or fast (PPO; the default)")
     learn.add_argument("--seeds", type=int, default=None, help="independent seeds (default: 4)")
     learn.add_argument("--updates", type=int, default=None,
-                       help="number of updates (default: the mode's)")
+                       help="number of updates (default: the recipe's)")
     learn.add_argument("--key", type=int, default=None, help="random seed (default: 0)")
     learn.add_argument("--paper-reward", action="store_true",
                        help="charge every step in full (the paper) instead of the time used")
@@ -317,7 +319,7 @@ def _parser() -> argparse.ArgumentParser:
     again = commands.add_parser("reproduce", help="every figure and the results table")
     again.add_argument("--quick", action="store_true", help="a small version in minutes")
     again.add_argument("--out", default="apnjax-reproduction", help="output folder")
-    again.add_argument("--seeds", type=int, default=None, help="seeds (default: the mode's)")
+    again.add_argument("--seeds", type=int, default=None, help="seeds (default: the recipe's)")
     again.add_argument("--quiet", action="store_true", help="no progress bars")
     again.set_defaults(run=_reproduce)
     return parser

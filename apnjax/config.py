@@ -1,34 +1,23 @@
-"""The training configuration: one frozen dataclass, two modes.
+"""The training configuration: an environment, an algorithm and a training length.
 
 ``TrainConfig`` is a JAX pytree. Its leaves are the numbers that may be traced and vmapped
-(learning rates, discount, GAE lambda, entropy coefficient, PPO clip, the schedule's final
-learning-rate fraction, and every leaf of ``env`` such as the field strength ``k``), so
-``apnjax.sweep`` runs many of them in one compiled program. Its static fields fix shapes, loop
-lengths and code paths (mode, batch sizes, network widths, optimiser layout); changing one
-means a new compilation.
+(every leaf of ``env``, such as the field strength ``k``, and of ``algorithm``, such as the
+learning rates and the discount), so ``apnjax.sweep`` runs many of them in one compiled
+program. Its static fields (the algorithm's batch sizes, network widths, optimiser layout;
+the number of updates) fix shapes and loop lengths; changing one means a new compilation.
 
-Two modes:
+Three algorithms, each with its own hyperparameter class and file in ``apnjax.agents``:
 
-* ``"paper"`` (Nasiri & Liebchen 2022, SI Algorithm 1): each update collects
-  ``episodes_per_update`` complete episodes with the stochastic policy, Q is the discounted
-  Monte-Carlo return to go, the advantage is Q - V(s), the policy loss is
-  -(1/K) sum_i sum_t log pi(a_t|s_t) A_t and the critic loss (1/K) sum_i (1/T_i) sum_t
-  (V(s_t) - Q_t)^2; two Adam optimisers with 1e-4 (actor) and 2e-4 (critic). The paper does
-  not give its discount; the default is 0.99. With 1.0 on linear-I, leaving the domain at
-  once (return -20.2) costs about what wandering until the episode limit does (-20), beats
-  leaving late, and all 20 seeds converged to it within 30k episodes; with 0.99 leaving
-  early is clearly worse than wandering and the episodes grew longer instead.
-* ``"fast"``: PPO on ``n_envs`` auto-resetting episodes x ``n_steps`` steps per update, GAE,
-  ``n_epochs`` full-batch epochs, normalised advantages, gradient-norm clipping, a constant
-  entropy bonus and a linearly decaying learning rate. The same networks, observation and
-  reward (no shaping).
+* ``EpisodicA2C`` (``agents/episodic_a2c.py``): the paper's A2C, SI Algorithm 1: complete
+  episodes, Monte-Carlo returns.
+* ``A2C`` (``agents/a2c.py``): synchronous A2C on ``n_envs`` auto-resetting episodes x
+  ``n_steps`` steps with GAE, one gradient step per batch.
+* ``PPO`` (``agents/ppo.py``): the same batches, clipped surrogate, several epochs.
 
-``row_updates`` chooses how the cell tables (the first layer of both networks, one row per
-cell) are optimised: ``"dense"`` is ordinary Adam over the whole table (what PyTorch does);
-``"lazy"`` updates only the rows of cells visited in the batch, with Adam moments kept per
-row (rows not visited keep their moments and do not move, unlike dense Adam, where momentum
-keeps moving them). ``"lazy"`` costs work proportional to the visited cells instead of the
-whole table.
+Two recipes build a configuration of one of them for an environment or a preset:
+``paper(env)`` (the paper's A2C at its hyperparameters and, for a preset, at the paper's
+training length) and ``fast(env)`` (PPO at the settings that measured best on linear-I).
+``RECIPES`` names them for the command line.
 """
 
 from __future__ import annotations
@@ -38,192 +27,143 @@ from typing import Any
 
 from apnjax import _checks, dynamics
 from apnjax._pytree import pytree_dataclass, static
+from apnjax.agents.a2c import A2C
+from apnjax.agents.episodic_a2c import EpisodicA2C
+from apnjax.agents.hyperparameters import Hyperparameters
+from apnjax.agents.ppo import PPO
 from apnjax.env import EnvParams
-from apnjax.presets import TRAINING_MODES as MODES
 from apnjax.presets import Preset
 
-ROW_UPDATES = ("dense", "lazy")
+ALGORITHMS = (EpisodicA2C, A2C, PPO)
 
 # Environment leaves that ``replace`` (and so ``apnjax.sweep``) accepts by name.
 ENV_SWEEPABLE = ("reward_goal", "boundary_penalty_multiplier", "timeout_penalty_multiplier")
 
-# Config fields that are pytree leaves and so may be swept in one compiled program; "k" is the
-# field strength env.field.k; the environment's reward leaves are swept by their names.
-SWEEPABLE = (
-    "actor_lr",
-    "critic_lr",
-    "final_lr_fraction",
-    "discount",
-    "gae_lambda",
-    "entropy_coef",
-    "clip_eps",
-    "exploring_starts",
-    "k",
-    *ENV_SWEEPABLE,
-)
-
 
 @pytree_dataclass
 class TrainConfig:
-    """Everything ``apnjax.train`` needs: the environment and the learning algorithm.
+    """Everything ``apnjax.train`` needs: the environment, the algorithm, the length.
 
-    Build one with ``paper(env)``, ``fast(env)`` or ``from_preset(preset(name))`` and change
-    fields with ``dataclasses.replace``.
+    Build one with ``paper(env)`` or ``fast(env)`` (``env`` may be a ``Preset``) and change
+    any field, the algorithm's included, with ``replace(cfg, name=value)``.
 
     Attributes:
         env: the environment (its leaves, e.g. ``env.field.k``, are vmappable too).
-        actor_lr: Adam learning rate of the actor (paper: 1e-4).
-        critic_lr: Adam learning rate of the critic (paper: 2e-4).
-        final_lr_fraction: both learning rates decay linearly to this fraction of their
-            initial value over the run (1.0: constant).
-        discount: the discount of returns, in (0, 1].
-        gae_lambda: GAE lambda of fast mode, in [0, 1].
-        entropy_coef: weight of the entropy bonus (>= 0; paper: 0).
-        clip_eps: PPO clip range of fast mode (> 0).
-        exploring_starts: the fraction of training episodes that start at a point drawn
-            uniformly over the domain instead of ``env.start`` (in [0, 1]; paper: 0). A
-            departure from the paper that lets exploration find the target from nearby; the
-            greedy evaluation always starts at ``env.start``.
-        mode: ``"paper"`` or ``"fast"`` (see the module docstring).
-        n_updates: number of updates (network optimisation rounds) of the run.
+        algorithm: the learning algorithm and its hyperparameters: an ``EpisodicA2C``,
+            ``A2C`` or ``PPO`` (``apnjax.agents``).
+        n_updates: number of updates (rounds of collecting a batch and optimising on it).
         curve_every: updates between two points of the learning curves (and one greedy
             evaluation); must divide ``n_updates``. Also the granularity of progress reports.
-        episodes_per_update: paper mode: complete episodes per update (K; paper: 10).
-        paper_slots: paper mode: episodes simulated side by side; a slot that finishes starts
-            the next of the K episodes (1 <= paper_slots <= episodes_per_update). Fewer slots
-            waste fewer steps on slots that wait for the longest episode; 2 was fastest on
-            linear-I.
-        n_envs: fast mode: auto-resetting episodes run side by side.
-        n_steps: fast mode: steps of each of them per update.
-        n_epochs: fast mode: optimisation epochs over each batch.
-        normalize_advantages: standardise advantages over the batch (fast mode).
-        max_grad_norm: clip each network's gradient to this global norm; None: no clipping.
-        actor_hidden: widths of the actor's hidden layers (paper: (250, 50)).
-        critic_hidden: width of the critic's hidden layer; None: the number of cells (paper).
-        row_updates: ``"dense"`` or ``"lazy"`` optimisation of the cell tables.
-        row_chunk: cells processed together when the networks are updated (a multiple of the
-            visited cells is computed, in chunks of this size).
     """
 
     env: EnvParams
-    actor_lr: Any = 1e-4
-    critic_lr: Any = 2e-4
-    final_lr_fraction: Any = 1.0
-    discount: Any = 0.99
-    gae_lambda: Any = 0.9
-    entropy_coef: Any = 0.0
-    clip_eps: Any = 0.2
-    exploring_starts: Any = 0.0
-    mode: str = static(default="paper")
+    algorithm: Hyperparameters = dataclasses.field(default_factory=EpisodicA2C)
     n_updates: int = static(default=26_000)
     curve_every: int = static(default=100)
-    episodes_per_update: int = static(default=10)
-    paper_slots: int = static(default=2)
-    n_envs: int = static(default=256)
-    n_steps: int = static(default=16)
-    n_epochs: int = static(default=2)
-    normalize_advantages: bool = static(default=False)
-    max_grad_norm: float | None = static(default=None)
-    actor_hidden: tuple[int, ...] = static(default=(250, 50))
-    critic_hidden: int | None = static(default=None)
-    row_updates: str = static(default="dense")
-    row_chunk: int = static(default=64)
 
     def __post_init__(self):
         if not isinstance(self.env, EnvParams):
             raise TypeError(f"env must be an apnjax.env.EnvParams, got {type(self.env).__name__}")
-        _checks.one_of("mode", self.mode, MODES)
-        _checks.one_of("row_updates", self.row_updates, ROW_UPDATES)
-        for name in ("n_updates", "curve_every", "episodes_per_update", "paper_slots", "n_envs",
-                     "n_steps", "n_epochs", "row_chunk"):
+        if not isinstance(self.algorithm, ALGORITHMS):
+            names = ", ".join(f"apnjax.agents.{cls.__name__}" for cls in ALGORITHMS)
+            raise TypeError(f"algorithm must be one of {names}, got "
+                            f"{type(self.algorithm).__name__}")
+        for name in ("n_updates", "curve_every"):
             _checks.integer_at_least(name, getattr(self, name), 1)
         if self.n_updates % self.curve_every:
             raise ValueError(
                 f"curve_every ({self.curve_every}) must divide n_updates ({self.n_updates})"
             )
-        if self.paper_slots > self.episodes_per_update:
-            raise ValueError(
-                f"paper_slots must be between 1 and episodes_per_update "
-                f"({self.episodes_per_update}), got {self.paper_slots}"
-            )
-        if not isinstance(self.actor_hidden, tuple) or not self.actor_hidden:
-            raise ValueError(f"actor_hidden must be a non-empty tuple, got {self.actor_hidden!r}")
-        for width in self.actor_hidden:
-            _checks.integer_at_least("actor_hidden widths", width, 1)
-        if self.critic_hidden is not None:
-            _checks.integer_at_least("critic_hidden", self.critic_hidden, 1)
-        if self.max_grad_norm is not None:
-            _checks.positive("max_grad_norm", self.max_grad_norm)
-        for name in ("actor_lr", "critic_lr", "clip_eps"):
-            _checks.positive(name, getattr(self, name))
-        _in_range("final_lr_fraction", self.final_lr_fraction, 0.0, 1.0, open_low=True)
-        _in_range("discount", self.discount, 0.0, 1.0, open_low=True)
-        _in_range("gae_lambda", self.gae_lambda, 0.0, 1.0)
-        _in_range("entropy_coef", self.entropy_coef, 0.0, float("inf"))
-        _in_range("exploring_starts", self.exploring_starts, 0.0, 1.0)
 
     @property
     def critic_width(self) -> int:
         """The critic's hidden width (``critic_hidden`` or the number of cells)."""
-        return self.env.n_cells if self.critic_hidden is None else self.critic_hidden
+        hidden = self.algorithm.critic_hidden
+        return self.env.n_cells if hidden is None else hidden
 
     @property
     def adam_steps(self) -> int:
         """Optimiser steps of the whole run (the length of the learning-rate schedule)."""
-        return self.n_updates * (self.n_epochs if self.mode == "fast" else 1)
+        return self.n_updates * self.algorithm.epochs
 
 
-def _in_range(name: str, value, low: float, high: float, open_low: bool = False) -> None:
-    array = _checks.concrete(value)
-    if array is None:
-        return
-    below = (array <= low) if open_low else (array < low)
-    if (below | (array > high)).any() or not (array == array).all():
-        bracket = "(" if open_low else "["
-        raise ValueError(f"{name} must lie in {bracket}{low:g}, {high:g}], got {value!r}")
+def _leaf_names(obj) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(obj) if not f.metadata.get("static"))
 
 
-def paper(env: EnvParams, **changes) -> TrainConfig:
-    """The paper's A2C (SI Algorithm 1) on ``env``; ``changes`` override any field."""
-    return TrainConfig(env=env, **changes)
+def sweepable(config: TrainConfig) -> tuple[str, ...]:
+    """The settings of ``config`` that ``apnjax.sweep`` can vary in one compiled program:
+    the algorithm's leaves, the field strength ``k`` and ``ENV_SWEEPABLE``."""
+    return (*_leaf_names(config.algorithm), "k", *ENV_SWEEPABLE)
 
 
-def fast(env: EnvParams, **changes) -> TrainConfig:
-    """The fast mode on ``env``: the recipe that measured best on linear-I.
-
-    PPO, 256 envs x 16 steps, 2 epochs, GAE lambda 0.9, discount 0.99, Adam 3e-3 for both
-    networks decaying linearly to 3e-4 over 800 updates, gradient norm 0.5, normalised
-    advantages, entropy bonus 0.01, lazy row updates, a critic of 256 hidden units (the
-    paper's width of one unit per cell made each update about 3x slower on linear-I).
-    ``changes`` override any field.
-    """
-    settings = dict(
-        mode="fast", actor_lr=3e-3, critic_lr=3e-3, final_lr_fraction=0.1, discount=0.99,
-        gae_lambda=0.9, entropy_coef=0.01, clip_eps=0.2, n_updates=800, curve_every=20,
-        normalize_advantages=True, max_grad_norm=0.5, row_updates="lazy", critic_hidden=256,
-    )
-    return TrainConfig(env=env, **{**settings, **changes})
+def _env(env_or_preset) -> EnvParams:
+    if isinstance(env_or_preset, Preset):
+        return env_or_preset.env
+    if isinstance(env_or_preset, EnvParams):
+        return env_or_preset
+    raise TypeError(f"expected an apnjax.env.EnvParams or an apnjax Preset, got "
+                    f"{type(env_or_preset).__name__}")
 
 
-def from_preset(preset: Preset, **changes) -> TrainConfig:
-    """The training configuration of a ``apnjax.presets.Preset`` in its ``mode``.
-
-    Paper mode trains for the paper's number of episodes (Table B.1), i.e.
-    ``training_episodes / episodes_per_update`` updates.
+def paper(env, **changes) -> TrainConfig:
+    """The paper's recipe: its A2C (SI Algorithm 1, ``EpisodicA2C``) at its settings.
 
     Args:
-        preset: a ``Preset`` from ``apnjax.preset(name, mode=...)``.
-        **changes: fields of ``TrainConfig`` to override.
-
-    Returns:
-        A ``TrainConfig``.
+        env: an ``EnvParams``, or a ``Preset``: then the run is the paper's training length
+            (Table B.1), ``training_episodes / episodes_per_update`` updates.
+        **changes: any field of ``TrainConfig`` or of the algorithm (see ``replace``).
     """
-    if preset.mode == "fast":
-        return fast(preset.env, **changes)
-    episodes = changes.get("episodes_per_update", 10)
-    n_updates = max(1, round(preset.training_episodes / episodes))
-    settings = {"n_updates": n_updates, "curve_every": _divisor_near(n_updates, 100)}
-    return paper(preset.env, **{**settings, **changes})
+    algorithm_changes = {k: changes.pop(k) for k in _leaf_and_static(EpisodicA2C)
+                         if k in changes}
+    cfg = TrainConfig(env=_env(env), algorithm=EpisodicA2C(**algorithm_changes))
+    if isinstance(env, Preset) and "n_updates" not in changes:
+        n_updates = max(1, round(env.training_episodes / cfg.algorithm.episodes_per_update))
+        changes = {"n_updates": n_updates,
+                   "curve_every": changes.pop("curve_every", _divisor_near(n_updates, 100)),
+                   **changes}
+    return replace(cfg, **changes)
+
+
+def fast(env, **changes) -> TrainConfig:
+    """The fast recipe: ``PPO`` at the settings that measured best on linear-I.
+
+    256 envs x 16 steps, 2 epochs, GAE lambda 0.9, discount 0.99, Adam 3e-3 for both networks
+    decaying linearly to 3e-4 over 800 updates, gradient norm 0.5, normalised advantages,
+    entropy bonus 0.01, lazy row updates, a critic of 256 hidden units (the paper's width of
+    one unit per cell made each update about 3x slower on linear-I). The paper's networks
+    (actor 250-50) and reward.
+
+    Args:
+        env: an ``EnvParams`` or a ``Preset``.
+        **changes: any field of ``TrainConfig`` or of the algorithm (see ``replace``).
+    """
+    algorithm = PPO(
+        actor_lr=3e-3, critic_lr=3e-3, final_lr_fraction=0.1, discount=0.99, gae_lambda=0.9,
+        entropy_coef=0.01, clip_eps=0.2, normalize_advantages=True, max_grad_norm=0.5,
+        row_updates="lazy", critic_hidden=256,
+    )
+    cfg = TrainConfig(env=_env(env), algorithm=algorithm, n_updates=800, curve_every=20)
+    return replace(cfg, **changes)
+
+
+# The recipes by name: the command line's --recipe, apnjax.reproduce's Settings.recipe.
+RECIPES = {"paper": paper, "fast": fast}
+
+
+def recipe_named(name: str):
+    """The recipe function called ``name``.
+
+    Raises:
+        ValueError: ``name`` is not one of ``RECIPES``.
+    """
+    _checks.one_of("recipe", name, RECIPES)
+    return RECIPES[name]
+
+
+def recipe(name: str, env, **changes) -> TrainConfig:
+    """The recipe called ``name`` (one of ``RECIPES``) applied to ``env``."""
+    return recipe_named(name)(env, **changes)
 
 
 def _divisor_near(n: int, target: int) -> int:
@@ -233,7 +173,8 @@ def _divisor_near(n: int, target: int) -> int:
 
 
 def as_config(config) -> TrainConfig:
-    """Accepts a ``TrainConfig`` or a ``Preset`` and returns a ``TrainConfig``.
+    """Accepts a ``TrainConfig`` or a ``Preset`` (the paper recipe) and returns a
+    ``TrainConfig``.
 
     Raises:
         TypeError: anything else.
@@ -241,28 +182,53 @@ def as_config(config) -> TrainConfig:
     if isinstance(config, TrainConfig):
         return config
     if isinstance(config, Preset):
-        return from_preset(config)
+        return paper(config)
     raise TypeError(
         f"expected an apnjax.config.TrainConfig or an apnjax Preset, got {type(config).__name__}"
     )
 
 
-def replace(config: TrainConfig, **changes) -> TrainConfig:
-    """``dataclasses.replace`` that also takes ``k`` and the env's reward leaves by name.
+def _leaf_and_static(cls) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
 
-    ``k`` is the field strength ``env.field.k``; the reward leaves are ``ENV_SWEEPABLE``.
+
+def replace(config: TrainConfig, **changes: Any) -> TrainConfig:
+    """A copy of ``config`` with ``changes``, each given by its own name.
+
+    A name may be a field of ``TrainConfig`` (``env``, ``algorithm``, ``n_updates``,
+    ``curve_every``), of its algorithm (``actor_lr``, ``discount``, ``n_envs``, ...), the
+    field strength ``k`` (``env.field.k``; automatic substeps are re-chosen for it) or one
+    of the environment's reward leaves ``ENV_SWEEPABLE``.
+
+    Raises:
+        ValueError: a name that is none of these for this configuration's algorithm.
     """
+    own = {f.name for f in dataclasses.fields(config)}
+    algorithm = changes.get("algorithm", config.algorithm)
+    algorithm_fields = set(_leaf_and_static(algorithm))
+    unknown = sorted(set(changes) - own - algorithm_fields - {"k", *ENV_SWEEPABLE})
+    if unknown:
+        raise ValueError(
+            f"{type(algorithm).__name__} configurations have no setting {', '.join(unknown)}; "
+            f"the settings are {', '.join(sorted(own | algorithm_fields))}, k and "
+            f"{', '.join(ENV_SWEEPABLE)}")
+    algorithm_changes = {name: changes.pop(name) for name in algorithm_fields & set(changes)}
+    if algorithm_changes:
+        changes["algorithm"] = dataclasses.replace(algorithm, **algorithm_changes)
+    env = changes.pop("env", config.env)
     env_changes = {name: changes.pop(name) for name in ENV_SWEEPABLE if name in changes}
     if env_changes:
-        config = dataclasses.replace(config, env=dataclasses.replace(config.env, **env_changes))
+        env = dataclasses.replace(env, **env_changes)
     if "k" in changes:
         k = changes.pop("k")
-        if not hasattr(config.env.field, "k"):
-            raise ValueError(f"the field {type(config.env.field).__name__} has no strength k")
-        field = dataclasses.replace(config.env.field, k=k)
+        if not hasattr(env.field, "k"):
+            raise ValueError(f"the field {type(env.field).__name__} has no strength k")
         # Substeps chosen for the old strength are re-chosen for the new (largest) one.
-        automatic = config.env.substeps == dynamics.resolving_substeps(
-            config.env.field, config.env.dt, config.env.v0)
+        automatic = env.substeps == dynamics.resolving_substeps(env.field, env.dt, env.v0)
         resolved = {"substeps": None} if automatic else {}
-        changes["env"] = dataclasses.replace(config.env, field=field, **resolved)
-    return dataclasses.replace(config, **changes)
+        env = dataclasses.replace(env, field=dataclasses.replace(env.field, k=k), **resolved)
+    return dataclasses.replace(config, env=env, **changes)
+
+
+__all__ = ["ALGORITHMS", "ENV_SWEEPABLE", "RECIPES", "TrainConfig", "as_config", "fast", "paper",
+           "recipe", "recipe_named", "replace", "sweepable"]

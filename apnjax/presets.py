@@ -14,31 +14,26 @@ from collections.abc import Callable
 
 import numpy as np
 
-from apnjax import _checks, fields
+from apnjax import fields
 from apnjax.env import EnvParams
-
-# How ``apnjax.train`` may train a preset: the paper's A2C or the fast mode (apnjax.config).
-TRAINING_MODES = ("paper", "fast")
 
 
 @dataclasses.dataclass(frozen=True)
 class Preset:
-    """The configuration of one paper environment.
+    """One of the paper's environments and its training length; how to train it is a
+    recipe's business (``apnjax.config.paper(preset)``, ``apnjax.config.fast(preset)``).
 
     Attributes:
         name: the preset's name, e.g. ``"linear-I"``.
         env: the environment parameters.
         training_episodes: the paper's training length (Table B.1), in episodes.
         description: what the preset is and which of its values are inferred.
-        mode: how ``apnjax.train(preset)`` trains it: ``"paper"`` (the paper's A2C for
-            ``training_episodes`` episodes) or ``"fast"`` (see ``apnjax.config``).
     """
 
     name: str
     env: EnvParams
     training_episodes: int
     description: str
-    mode: str = "paper"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,25 +104,24 @@ _TABLE: dict[str, _Row] = {
 PRESETS: tuple[str, ...] = tuple(_TABLE)
 
 
-def preset(name: str, mode: str = "paper") -> Preset:
+def preset(name: str) -> Preset:
     """The configuration of one of the paper's environments.
 
     Args:
         name: one of ``PRESETS``: ``linear-I``, ``linear-II``, ``shear-I``, ``shear-II``,
             ``grf2-I``, ``grf2-II``, ``grf4-I``, ``grf4-II``.
-        mode: ``"paper"`` or ``"fast"``: how ``apnjax.train`` trains it.
 
     Returns:
-        A ``Preset`` whose ``env`` is ready for ``apnjax.env.reset``/``step`` and which
-        ``apnjax.train`` accepts. Change any value with ``dataclasses.replace(p.env, ...)``;
-        for training settings use ``apnjax.config.from_preset(p, ...)``.
+        A ``Preset`` whose ``env`` is ready for ``apnjax.env.reset``/``step``.
+        ``apnjax.train(p)`` trains it with the paper's recipe at the paper's length;
+        ``apnjax.config.fast(p)`` is the fast recipe. Change any environment value with
+        ``dataclasses.replace(p.env, ...)``.
 
     Raises:
-        ValueError: unknown name or mode.
+        ValueError: unknown name.
     """
     if name not in _TABLE:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
-    _checks.one_of("mode", mode, TRAINING_MODES)
     row = _TABLE[name]
     env = EnvParams(
         field=row.make_field(),
@@ -141,7 +135,7 @@ def preset(name: str, mode: str = "paper") -> Preset:
         resolution=row.resolution,
         max_steps=row.max_steps,
     )
-    return Preset(name, env, row.training_episodes, row.description + _field_facts(env), mode)
+    return Preset(name, env, row.training_episodes, row.description + _field_facts(env))
 
 
 def _field_facts(env: EnvParams) -> str:

@@ -25,7 +25,8 @@ import numpy as np
 
 from apnjax import _checks, sharding, training
 from apnjax.agents import networks, optimiser
-from apnjax.config import TrainConfig
+from apnjax.agents.hyperparameters import VectorisedHyperparameters
+from apnjax.config import TrainConfig, replace
 from apnjax.env import EnvParams, cell_centers, cell_index
 
 
@@ -65,7 +66,8 @@ def prolong(variables, parents) -> dict:
 
 def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool,
                     cells: bool):
-    if cfg.critic_hidden is None:
+    algorithm = cfg.algorithm
+    if algorithm.critic_hidden is None:
         raise ValueError(
             "refine needs a critic of fixed width (critic_hidden); the paper's critic is as wide "
             "as the grid has cells, so its weights do not carry over to a finer grid"
@@ -76,9 +78,10 @@ def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool
         changes.update(n_updates=n_updates, curve_every=math.gcd(n_updates, cfg.curve_every))
     if same_horizon:
         # The same horizon in time: gamma per step of dt / factor is gamma^(1 / factor).
-        changes.update(discount=cfg.discount ** (1.0 / factor),
-                       gae_lambda=cfg.gae_lambda ** (1.0 / factor))
-    return dataclasses.replace(cfg, **changes)
+        changes["discount"] = algorithm.discount ** (1.0 / factor)
+        if isinstance(algorithm, VectorisedHyperparameters):
+            changes["gae_lambda"] = algorithm.gae_lambda ** (1.0 / factor)
+    return replace(cfg, **changes)
 
 
 def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | None = None,

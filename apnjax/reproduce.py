@@ -55,15 +55,17 @@ class Settings:
     """How much ``reproduce`` computes.
 
     Attributes:
-        mode: training mode of missing presets, ``"paper"`` or ``"fast"``.
+        recipe: how missing presets are trained: a name of ``apnjax.config.RECIPES``
+            (``"paper"``, ``"fast"``).
         seeds: seeds trained per preset.
-        n_updates: updates per training run; None: the mode's own length (paper: Table B.1).
+        n_updates: updates per training run; None: the recipe's own length (paper: Table
+            B.1).
         hj_grids: HJ nodes per side; the last is the grid of the certified optimum's HJ method.
         qlearning_steps: environment steps of each Q-learning run of Fig. D.1.
         qlearning_seeds: Q-learning runs of Fig. D.1.
     """
 
-    mode: str
+    recipe: str
     seeds: int
     n_updates: int | None
     hj_grids: tuple[int, ...]
@@ -71,6 +73,7 @@ class Settings:
     qlearning_seeds: int
 
     def __post_init__(self):
+        config.recipe_named(self.recipe)
         _checks.integer_at_least("seeds", self.seeds, 1)
         if self.n_updates is not None:
             _checks.integer_at_least("n_updates", self.n_updates, 1)
@@ -85,7 +88,7 @@ class Settings:
 # The paper's A2C for the paper's training lengths (hours per preset on a CPU; meant for an
 # accelerator), HJ on 201^2 and 401^2 nodes, Q-learning as the SI.
 FULL = Settings("paper", 20, None, (201,), 4_000_000, 5)
-# Minutes on two CPU cores: fast mode (PPO), 3 seeds, 400 updates, HJ on 101^2 and 201^2.
+# Minutes on two CPU cores: the fast recipe (PPO), 3 seeds, 400 updates, HJ on 101^2 and 201^2.
 QUICK = Settings("fast", 3, 400, (201,), 1_000_000, 5)
 
 
@@ -266,8 +269,8 @@ def results_markdown(rows: Sequence[Row], settings: Settings | None = None) -> s
     if settings is not None:
         length = ("the paper's training lengths" if settings.n_updates is None
                   else f"{settings.n_updates} updates")
-        lines += [f"Trained in {settings.mode} mode, {settings.seeds} seeds, {length}; GRF "
-                  "optima certified by flight (lattice graph, path transcription, HJ on "
+        lines += [f"Trained with the {settings.recipe} recipe, {settings.seeds} seeds, {length}; "
+                  "GRF optima certified by flight (lattice graph, path transcription, HJ on "
                   f"{settings.hj_grids[-1]}^2 nodes).", ""]
     lines += [
         "| environment | seeds reaching | learned T: median [min, max] | optimum T* | gap | "
@@ -330,7 +333,7 @@ def _writable_directory(path: Path) -> Path:
 
 def training_config(name: str, settings: Settings) -> config.TrainConfig:
     """The ``TrainConfig`` ``reproduce`` trains preset ``name`` with."""
-    cfg = config.from_preset(preset(name, mode=settings.mode))
+    cfg = config.recipe(settings.recipe, preset(name))
     if settings.n_updates is None:
         return cfg
     return dataclasses.replace(cfg, n_updates=settings.n_updates,
@@ -357,7 +360,7 @@ def reproduce(
     Args:
         out_dir: the output directory (created if needed); results already in
             ``out_dir/runs`` are reused, not retrained.
-        quick: the small version (``QUICK``: fast mode, 3 seeds, 400 updates, coarser HJ
+        quick: the small version (``QUICK``: the fast recipe, 3 seeds, 400 updates, coarser HJ
             grids, minutes on two CPU cores) instead of ``FULL`` (the paper's A2C, 20 seeds,
             the paper's training lengths).
         seeds: seeds per preset, overriding the settings'.
@@ -403,7 +406,8 @@ def reproduce(
             _say(progress, f"{name}: using the saved result")
             continue
         cfg = training_config(name, settings)
-        _say(progress, f"{name}: training {settings.seeds} seeds, {cfg.mode} mode, "
+        _say(progress, f"{name}: training {settings.seeds} seeds, {settings.recipe} recipe "
+                       f"({cfg.algorithm.name}), "
                        f"{cfg.n_updates} updates")
         results[name] = train(cfg, seeds=settings.seeds, key=0, progress=progress)
         storage.save_result(results[name], runs_dir, name)

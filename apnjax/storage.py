@@ -40,7 +40,10 @@ from apnjax.presets import PRESETS
 from apnjax.sharding import is_key
 
 _FORMAT = "apnjax.TrainResult"
-_VERSION = 2
+_VERSION = 3
+# Version 2 (apnjax before the algorithms got their own classes) had a flat TrainConfig with
+# a mode; loading one moves its settings into the algorithm of that mode.
+_MIGRATED_VERSIONS = (2,)
 _META, _ARRAYS = "meta.json", "arrays.msgpack"
 # Classes a result is rebuilt from: only these packages' (a user function may come from
 # anywhere, as with any saved reference to code).
@@ -251,10 +254,31 @@ def _read(path) -> tuple[dict, bytes]:
                          f"(truncated or damaged?): {error}") from error
     if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
         raise ValueError(f"{name!r} is not an apnjax training result")
-    if meta.get("version") != _VERSION:
+    if meta.get("version") not in (_VERSION, *_MIGRATED_VERSIONS):
         raise ValueError(f"{name!r} has format version {meta.get('version')} (written by "
                          f"apnjax {meta.get('apnjax')}); this apnjax reads version {_VERSION}")
     return meta, blob
+
+
+def _from_version_2(spec):
+    """The structure of a version-2 result with its flat ``TrainConfig`` (``mode``, the
+    algorithm's settings beside ``env``) turned into today's (``algorithm``)."""
+    from apnjax.agents import PPO, EpisodicA2C
+
+    if isinstance(spec, list):
+        return [_from_version_2(item) for item in spec]
+    if not isinstance(spec, dict):
+        return spec
+    if spec.get("dataclass") != "apnjax.config:TrainConfig":
+        return {key: _from_version_2(value) for key, value in spec.items()}
+    old = dict(spec["fields"])
+    old["episode_slots"] = old.pop("paper_slots", 1)
+    algorithm = EpisodicA2C if old.pop("mode") == "paper" else PPO
+    own = {f.name for f in dataclasses.fields(algorithm)}
+    fields = {name: old.pop(name) for name in ("env", "n_updates", "curve_every")}
+    fields["algorithm"] = {"dataclass": _import_name(algorithm),
+                           "fields": {name: old[name] for name in own}}
+    return {"dataclass": spec["dataclass"], "fields": fields}
 
 
 def load(path):
@@ -270,7 +294,10 @@ def load(path):
     meta, blob = _read(path)
     try:
         arrays = serialization.msgpack_restore(blob)
-        return TrainResult(*_decode(meta["result"], arrays))
+        structure = meta["result"]
+        if meta["version"] == 2:
+            structure = _from_version_2(structure)
+        return TrainResult(*_decode(structure, arrays))
     except (ValueError, TypeError, KeyError, ImportError, AttributeError) as error:
         raise ValueError(f"{os.fspath(path)!r} (written by apnjax {meta.get('apnjax')}, this is "
                          f"{__version__}) is not a readable apnjax training result: "

@@ -8,15 +8,17 @@ show between chunks; ``sweep`` adds a vmap over swept config values (one compila
 whole sweep); ``resume`` continues a saved run. All three lay the seed axis over the devices
 (``apnjax.sharding``).
 
-How an update works (both modes), module by module:
+How an update works (every algorithm), module by module:
 
-1. ``agents.rollouts``: roll out the stochastic policy (paper mode: ``episodes_per_update``
-   complete episodes in ``paper_slots`` slots; fast mode: ``n_envs`` auto-resetting episodes
-   stepped ``n_steps`` times) and turn the samples into advantages and value targets
-   (``agents.returns``: Monte-Carlo returns, or GAE).
-2. ``agents.cell_batch``: sum the samples per distinct cell (exactly equal to the per-sample loss)
-   and take gradients chunk by chunk over ``row_chunk`` distinct cells.
-3. ``agents.optimiser``: one Adam step of both networks, dense or on the visited rows only.
+1. ``cfg.algorithm.collect`` (``agents.episodic_a2c``, ``agents.a2c``, ``agents.ppo``): roll
+   out the stochastic policy with ``agents.rollouts`` (``episodes_per_update`` complete
+   episodes, or ``n_envs`` auto-resetting episodes stepped ``n_steps`` times) and turn the
+   samples into advantages and value targets (``agents.returns``: Monte-Carlo returns, or GAE).
+2. ``agents.cell_batch``: sum the samples per distinct cell (exactly equal to the per-sample
+   loss: the plain policy gradient, or PPO's clipped surrogate) and take gradients chunk by
+   chunk over ``row_chunk`` distinct cells.
+3. ``agents.optimiser``: one Adam step of both networks per epoch (``algorithm.epochs``),
+   dense or on the visited rows only.
 
 Under ``train``/``sweep`` the loops whose length depends on the data (episode collection,
 chunks of distinct cells) run for the longest seed, with the others idle, so no seed pays for
@@ -38,8 +40,9 @@ from jax import lax
 
 from apnjax import env as environment
 from apnjax import sharding, storage
-from apnjax.agents import cell_batch, networks, optimiser, rollouts
-from apnjax.config import SWEEPABLE, TrainConfig, as_config, replace
+from apnjax.agents import cell_batch, networks, optimiser
+from apnjax.agents.rollouts import UpdateStats
+from apnjax.config import TrainConfig, as_config, replace, sweepable
 
 Array = jax.Array
 
@@ -49,7 +52,7 @@ class RunnerState(NamedTuple):
 
     Attributes:
         actor, critic: the networks and their optimisers.
-        pool: fast mode's running episodes (None in paper mode).
+        pool: the running auto-resetting episodes (None for the episodic A2C).
         key: the PRNG key of the next update.
         update: updates done.
         episodes: episodes completed.
@@ -64,17 +67,6 @@ class RunnerState(NamedTuple):
     update: Array
     episodes: Array
     agent_steps: Array
-    simulated_steps: Array
-
-
-class UpdateStats(NamedTuple):
-    """What one update saw: sums over the episodes that ended during it."""
-
-    episodes: Array
-    return_sum: Array
-    length_sum: Array
-    arrivals: Array
-    live_steps: Array
     simulated_steps: Array
 
 
@@ -139,41 +131,13 @@ class TrainResult(NamedTuple):
         return self.greedy.arrival_time
 
 
-def _paper_update_batch(key, runner: RunnerState, nets: cell_batch.Networks, cfg: TrainConfig,
-                        axes):
-    episodes = rollouts.paper_rollout(key, nets.actor, runner.actor.params, cfg, axes)
-    batch = rollouts.paper_batch(episodes, nets.critic, runner.critic.params, cfg, axes)
-    live = jnp.arange(cfg.env.max_steps) < episodes.lengths[:, None]
-    episode_returns = jnp.sum(jnp.where(live, episodes.rewards, 0.0), axis=1)
-    stats = UpdateStats(
-        episodes=jnp.int32(cfg.episodes_per_update), return_sum=jnp.sum(episode_returns),
-        length_sum=jnp.sum(episodes.lengths), arrivals=jnp.sum(episodes.arrived),
-        live_steps=jnp.sum(episodes.lengths),
-        simulated_steps=episodes.iterations * cfg.paper_slots,
-    )
-    return batch, runner.pool, stats
-
-
-def _fast_update_batch(key, runner: RunnerState, nets: cell_batch.Networks, cfg: TrainConfig,
-                       axes):
-    pool, trans = rollouts.fast_rollout(key, runner.pool, nets.actor, runner.actor.params, cfg)
-    batch = rollouts.fast_batch(trans, pool.obs, nets.critic, runner.critic.params, cfg, axes)
-    samples = jnp.int32(trans.obs.size)
-    stats = UpdateStats(
-        episodes=jnp.sum(trans.dones), return_sum=jnp.sum(trans.returns),
-        length_sum=jnp.sum(trans.lengths), arrivals=jnp.sum(trans.arrived),
-        live_steps=samples, simulated_steps=samples,
-    )
-    return batch, pool, stats
-
-
 # ----------------------------------------------------------------------------- training
 
 
 def _init(key: Array, cfg: TrainConfig) -> RunnerState:
     nets = cell_batch.networks_for(cfg)
     key, actor_key, critic_key, pool_key = jax.random.split(key, 4)
-    pool = rollouts.new_pool(pool_key, cfg) if cfg.mode == "fast" else None
+    pool = cfg.algorithm.new_pool(pool_key, cfg)
     zero = jnp.int32(0)
     return RunnerState(optimiser.init_network(nets.actor, actor_key, cfg),
                        optimiser.init_network(nets.critic, critic_key, cfg), pool, key, zero,
@@ -183,10 +147,11 @@ def _init(key: Array, cfg: TrainConfig) -> RunnerState:
 def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
     nets = cell_batch.networks_for(cfg)
     key, rollout_key = jax.random.split(runner.key)
-    collect = _paper_update_batch if cfg.mode == "paper" else _fast_update_batch
-    batch, pool, stats = collect(rollout_key, runner, nets, cfg, axes)
+    batch, pool, stats = cfg.algorithm.collect(rollout_key, runner.pool, nets,
+                                               runner.actor.params, runner.critic.params, cfg,
+                                               axes)
     actor, critic = runner.actor, runner.critic
-    for _ in range(cfg.n_epochs if cfg.mode == "fast" else 1):
+    for _ in range(cfg.algorithm.epochs):
         actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, axes)
     runner = RunnerState(
         actor, critic, pool, key, runner.update + 1, runner.episodes + stats.episodes,
@@ -411,7 +376,8 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
     """Trains ``seeds`` independent agents at once, in one compiled program.
 
     Args:
-        config: a ``TrainConfig`` or a ``Preset`` (``apnjax.preset(name, mode=...)``).
+        config: a ``TrainConfig`` (``apnjax.config.paper(env)``, ``fast(env)``) or a
+            ``Preset`` (``apnjax.preset(name)``: the paper's recipe and training length).
         seeds: number of independent seeds (vmapped).
         key: integer seed; seed i uses the i-th key of ``jax.random.split(key, seeds)``.
         progress: show a tqdm progress bar with the greedy paths' status.
@@ -509,7 +475,7 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=
         config: a ``TrainConfig`` or a ``Preset``.
         seeds, key, progress, devices: as for ``train`` (the seeds are spread over the
             devices; every device runs every swept value).
-        **values: sequences of values for any of ``apnjax.config.SWEEPABLE``.
+        **values: sequences of values for any of ``apnjax.config.sweepable(config)``.
 
     Returns:
         One ``TrainResult`` per swept value.
@@ -519,11 +485,12 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=
     """
     started = time.perf_counter()
     cfg = as_config(config)
+    names = sweepable(cfg)
     if not values:
-        raise ValueError(f"give at least one setting to sweep, one of {', '.join(SWEEPABLE)}")
-    unknown = sorted(set(values) - set(SWEEPABLE))
+        raise ValueError(f"give at least one setting to sweep, one of {', '.join(names)}")
+    unknown = sorted(set(values) - set(names))
     if unknown:
-        raise ValueError(f"cannot sweep {unknown}: sweepable are {', '.join(SWEEPABLE)}")
+        raise ValueError(f"cannot sweep {unknown}: sweepable are {', '.join(names)}")
     lengths = {name: len(v) for name, v in values.items()}
     if len(set(lengths.values())) != 1 or 0 in lengths.values():
         raise ValueError(f"swept sequences must be non-empty and equally long, got {lengths}")

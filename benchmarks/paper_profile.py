@@ -11,7 +11,6 @@ bytes XLA's cost analysis counts.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import time
 
@@ -27,8 +26,7 @@ _SEED = ("seed",)
 
 
 def _config(**changes):
-    return dataclasses.replace(config.from_preset(apnjax.preset("linear-I", mode="paper")),
-                               **changes)
+    return config.paper(apnjax.preset("linear-I"), **changes)
 
 
 def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, **changes) -> float:
@@ -60,8 +58,8 @@ def optimiser_step(seeds: int, updates: int, **changes) -> tuple[float, float]:
     nets = cell_batch.networks_for(cfg)
 
     def batch_of(r):
-        episodes = rollouts.paper_rollout(r.key, nets.actor, r.actor.params, cfg, _SEED)
-        return rollouts.paper_batch(episodes, nets.critic, r.critic.params, cfg, _SEED)
+        episodes = rollouts.collect_episodes(r.key, nets.actor, r.actor.params, cfg, _SEED)
+        return rollouts.monte_carlo_batch(episodes, nets.critic, r.critic.params, cfg, _SEED)
 
     batch = jax.jit(jax.vmap(batch_of, axis_name="seed"))(runner)
 

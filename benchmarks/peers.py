@@ -27,7 +27,6 @@ extra (torch, gymnasium, stable-baselines3)::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib.metadata
 import json
 import os
@@ -318,7 +317,7 @@ def apnjax_figures(name: str, args) -> list[tuple[str, dict]]:
         (f"apnjax train, fast mode ({args.seeds} seeds, {args.fast_updates} updates)",
          apnjax_train(fast, args.seeds, args.train_repeats)),
         (f"apnjax train, fast mode, 256-unit critic ({args.seeds} seeds)",
-         apnjax_train(dataclasses.replace(fast, critic_hidden=256), args.seeds,
+         apnjax_train(train_config.replace(fast, critic_hidden=256), args.seeds,
                       args.train_repeats)),
         (f"apnjax rollout only, paper shape ({args.seeds} seeds x {args.episodes} episodes)",
          apnjax_rollout_paper(params, args.seeds, args.episodes, args.repeats)),

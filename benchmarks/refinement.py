@@ -29,7 +29,7 @@ from apnjax.refinement import refine
 
 
 def _level_env(name: str, coarsest: float, cell_factor: int, per_time: bool):
-    base = apnjax.preset(name, mode="fast").env
+    base = apnjax.preset(name).env
     nx, ny = base.resolution
     dt = base.dt * coarsest
     return dataclasses.replace(

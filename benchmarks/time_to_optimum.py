@@ -54,7 +54,7 @@ def main() -> None:
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args()
 
-    linear = preset("linear-I", mode="fast")
+    linear = preset("linear-I")
     env = dataclasses.replace(linear.env, charge_partial_step=True)
     reference = optimal.exact(env.field, env.start, env.target, v0=env.v0,
                               radius=env.target_radius).time

@@ -29,7 +29,7 @@ from apnjax.evaluation import summarize
 
 def _speed(name: str, seeds: int, updates: int) -> None:
     """Episodes/s and live agent-steps/s of a short run, unresolved (1 substep) vs resolved."""
-    base = apnjax.preset(name, mode="fast").env
+    base = apnjax.preset(name).env
     warnings.simplefilter("ignore", env.UnresolvedFieldWarning)
     for substeps in (1, base.substeps):
         cfg = config.fast(dataclasses.replace(base, substeps=substeps), n_updates=updates,

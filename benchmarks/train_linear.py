@@ -71,10 +71,10 @@ def main() -> None:
              config.fast(partial), args.seeds, reference),
     ]
     if not args.skip_paper:
-        paper = config.from_preset(linear, row_updates="lazy", curve_every=100)
+        paper = config.paper(linear, row_updates="lazy", curve_every=100)
         runs.append(_run("paper mode (A2C, Algorithm 1), lazy row Adam, bounded time", paper,
                          args.seeds, reference, time_limit=args.paper_seconds))
-        dense = config.from_preset(linear, curve_every=10)
+        dense = config.paper(linear, curve_every=10)
         runs.append(_run("paper mode, dense Adam (as PyTorch), speed only", dense, args.seeds,
                          reference, time_limit=args.dense_seconds))
         print()

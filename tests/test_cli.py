@@ -23,7 +23,7 @@ def test_optimal_writes_the_exact_path(tmp_path, capsys):
 def test_default_command_trains_and_saves(tmp_path, capsys):
     assert cli.main(["--updates", "2", "--seeds", "1", "--quiet", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "preset linear-I, fast mode, 1 seeds, 2 updates" in out
+    assert "preset linear-I, fast recipe (PPO), 1 seeds, 2 updates" in out
     assert (tmp_path / "linear-I" / "result.apnjax").is_file()
 
 
@@ -36,6 +36,9 @@ def test_errors_are_messages_not_tracebacks(tmp_path, capsys):
         cli.main(["train", "--seeds", "0"])
 
 
+# In the slow suite (pytest -m slow): a subprocess training killed and resumed;
+# tests/test_io.py checks resuming from a checkpoint folder in-process
+@pytest.mark.slow
 def test_a_killed_training_resumes_from_its_checkpoint_exactly(tmp_path):
     import os
     import signal
@@ -103,6 +106,9 @@ def _field_file(path, **arrays):
     return str(path)
 
 
+# In the slow suite (pytest -m slow): a training and a certified optimum; the --field file's checks
+# are the default suite's
+@pytest.mark.slow
 def test_your_own_field_from_the_command_line_trains_and_gets_its_optimum(tmp_path, capsys):
     x = np.linspace(0.0, 2.0, 21)
     y = np.linspace(0.0, 1.0, 11)

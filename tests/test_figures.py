@@ -24,7 +24,7 @@ from apnjax.training import train  # noqa: E402
 # Two updates of the paper's A2C (the mode that compiles fastest): the figures need results
 # of the right shapes, not good ones. reproduce's tests train with the same settings, so one
 # pytest session compiles each preset's program once.
-TINY = Settings(mode="paper", seeds=3, n_updates=2, hj_grids=(21,), qlearning_steps=2000,
+TINY = Settings(recipe="paper", seeds=3, n_updates=2, hj_grids=(21,), qlearning_steps=2000,
                 qlearning_seeds=2)
 
 
@@ -121,7 +121,7 @@ def test_policy_and_value_maps_are_the_networks_on_every_cell(runs):
     cfg = result.config
     from apnjax.agents import networks
 
-    actor, critic = networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width)
+    actor, critic = networks.make_networks(cfg.env, cfg.algorithm.actor_hidden, cfg.critic_width)
     seed = 1
     cell = 7 * cfg.env.resolution[1] + 3  # cell (i_x, i_y) = (7, 3)
     params = jax.tree.map(lambda leaf: leaf[seed], result.state.actor.params)

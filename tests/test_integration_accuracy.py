@@ -63,7 +63,7 @@ def test_substeps_are_chosen_from_the_field():
 
 
 def test_substeps_follow_the_field_strength_in_a_sweep():
-    cfg = apnjax.config.from_preset(apnjax.preset("grf4-I", mode="fast"))
+    cfg = apnjax.config.fast(apnjax.preset("grf4-I"))
     stronger = apnjax.config.replace(cfg, k=3.0)
     assert stronger.env.substeps > cfg.env.substeps
 

@@ -192,3 +192,19 @@ def test_a_class_that_moved_since_the_file_was_written_still_loads(result, tmp_p
         archive.writestr("arrays.msgpack", arrays)
     with pytest.raises(ValueError, match=r"gone.apnjax.*written by apnjax 0\.1\.0"):
         storage.load(tmp_path / "gone.apnjax")
+
+
+@pytest.mark.parametrize(("recipe", "algorithm"), [("fast", "PPO"), ("paper", "EpisodicA2C")])
+def test_a_format_2_file_loads_into_the_algorithm_of_its_mode(recipe, algorithm):
+    # Written by apnjax before the algorithms had their own classes (a flat TrainConfig with
+    # a mode) from 2 updates of 2 seeds of tests/test_train.py's tiny configurations.
+    old = storage.load(os.path.join(os.path.dirname(__file__), "data",
+                                    f"format2-{recipe}.apnjax"))
+    assert type(old.config.algorithm).__name__ == algorithm
+    expected = {"fast": dict(n_envs=8, n_steps=4, clip_eps=0.2, n_epochs=2, row_updates="lazy"),
+                "paper": dict(episodes_per_update=2, episode_slots=1, row_updates="dense")}
+    for name, value in expected[recipe].items():
+        assert getattr(old.config.algorithm, name) == value
+    # Today's code trains that configuration to the very same parameters and curves.
+    again = training.train(old.config, seeds=2, progress=False)
+    _leaves_equal(_host((old.state, old.curves)), _host((again.state, again.curves)))

@@ -124,15 +124,15 @@ def test_noisy_training_gives_every_environment_its_own_noise():
     bias = params["params"]["logits"]["bias"]
     params["params"]["logits"]["bias"] = bias.at[0].set(100.0)
     pool = rollouts.new_pool(jax.random.key(1), cfg)
-    pool, _ = jax.jit(lambda k, p: rollouts.fast_rollout(k, p, nets.actor, params, cfg))(
+    pool, _ = jax.jit(lambda k, p: rollouts.collect_steps(k, p, nets.actor, params, cfg))(
         jax.random.key(2), pool)
-    assert np.unique(np.asarray(pool.state.position[:, 0])).size == cfg.n_envs
+    assert np.unique(np.asarray(pool.state.position[:, 0])).size == cfg.algorithm.n_envs
     deterministic = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env,
                                                                      translational_diffusion=None))
-    pool, _ = jax.jit(lambda k, p: rollouts.fast_rollout(k, p, nets.actor, params,
+    pool, _ = jax.jit(lambda k, p: rollouts.collect_steps(k, p, nets.actor, params,
                                                          deterministic))(
         jax.random.key(2), rollouts.new_pool(jax.random.key(1), deterministic))
-    assert np.unique(np.asarray(pool.state.position[:, 0])).size < cfg.n_envs
+    assert np.unique(np.asarray(pool.state.position[:, 0])).size < cfg.algorithm.n_envs
 
 
 def test_automatic_substeps_resolve_the_noise():

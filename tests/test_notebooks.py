@@ -59,6 +59,8 @@ def test_quickstart_runs_and_reports_the_exact_optimum(tmp_path, monkeypatch):
     assert _images(notebook) == 4  # paths, learning curves, policy map, Fig. 3a
 
 
+# In the slow suite (pytest -m slow): the default suite runs the quickstart notebook
+@pytest.mark.slow
 def test_k_sweep_runs_one_row_and_one_path_panel_per_strength(tmp_path, monkeypatch):
     notebook = _run("k_sweep", tmp_path, monkeypatch)
     rows = re.findall(r"^ *(\d\.\d\d) +(\d\.\d+) +\d+/2", _text(notebook), flags=re.M)
@@ -71,6 +73,7 @@ def test_k_sweep_runs_one_row_and_one_path_panel_per_strength(tmp_path, monkeypa
     assert _images(notebook) == 2
 
 
+@pytest.mark.slow
 def test_discretisation_convergence_runs_every_level(tmp_path, monkeypatch):
     notebook = _run("discretisation_convergence", tmp_path, monkeypatch)
     text = _text(notebook)

@@ -138,6 +138,9 @@ LEARNED_GRF4_I = (
 )
 
 
+# In the slow suite (pytest -m slow): a grf4 training; the default suite checks certified GRF optima
+# and re-flown arrivals on their own
+@pytest.mark.slow
 def test_a_learned_grf4_path_truly_arrives_and_never_beats_the_certified_optimum():
     import dataclasses
     import warnings

@@ -40,8 +40,9 @@ LAYERS = (
     ("apnjax.fields",),
     ("apnjax.dynamics",),
     ("apnjax.env",),
-    ("apnjax.presets", "apnjax.config", "apnjax.gym", "apnjax.gymnax"),
+    ("apnjax.presets", "apnjax.gym", "apnjax.gymnax"),
     ("apnjax.agents",),
+    ("apnjax.config",),
     ("apnjax.training", "apnjax.storage"),
     ("apnjax.evaluation", "apnjax.refinement", "apnjax.optimal", "apnjax.baselines"),
     ("apnjax.analysis", "apnjax.plot", "apnjax.curve_log"),
@@ -61,6 +62,10 @@ def _imports(path):
     import ast
 
     tree = ast.parse(path.read_text())
+    # Imports for type annotations only (under `if TYPE_CHECKING:`) are no runtime dependency.
+    for guard in [n for n in ast.walk(tree) if isinstance(n, ast.If)
+                  and isinstance(n.test, ast.Name) and n.test.id == "TYPE_CHECKING"]:
+        guard.body = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("apnjax"):
             for alias in node.names:

@@ -44,11 +44,12 @@ def test_prolonged_networks_compute_the_coarse_networks_on_every_fine_cell():
 def test_a_refined_run_starts_from_the_coarse_parameters():
     coarse = apnjax.train(_fast(), seeds=2, progress=False)
     # With learning rates of 1e-20 training leaves the networks where they start.
-    frozen = coarse._replace(config=dataclasses.replace(coarse.config, actor_lr=1e-20,
-                                                         critic_lr=1e-20))
+    frozen = coarse._replace(config=apnjax.config.replace(coarse.config, actor_lr=1e-20,
+                                                           critic_lr=1e-20))
     fine = apnjax.refine(frozen, factor=2, n_updates=2, progress=False)
     assert fine.config.env.resolution == (26, 26)
-    assert float(fine.config.discount) == pytest.approx(coarse.config.discount ** 0.5)
+    assert float(fine.config.algorithm.discount) == pytest.approx(
+        coarse.config.algorithm.discount ** 0.5)
     parents = parent_cells(coarse.config.env, fine.config.env)
     expected = prolong(coarse.state.actor.params, parents)
     for got, want in zip(jax.tree.leaves(fine.state.actor.params), jax.tree.leaves(expected),

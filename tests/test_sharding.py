@@ -30,11 +30,13 @@ def test_seed_mesh_checks_its_arguments():
         sharding.seed_mesh(2, devices=["cpu"])
 
 
-# Paper mode's multi-device run is the slow suite's: the default one checks fast mode.
-@pytest.mark.parametrize("mode", ["fast", pytest.param("paper", marks=pytest.mark.slow)])
-def test_two_devices_give_the_one_device_result(tmp_path, mode):
+# The default suite checks one fast-recipe run on two devices against one device; the slow
+# suite adds the paper recipe, a run resumed on other devices and a sweep.
+@pytest.mark.parametrize(("modes", "extent"), [
+    ("fast", "quick"), pytest.param("fast,paper", "full", marks=pytest.mark.slow)])
+def test_two_devices_give_the_one_device_result(tmp_path, modes, extent):
     out = tmp_path / "ok"
-    subprocess.run([sys.executable, str(RUNNER), "devices", str(out), mode], check=True,
+    subprocess.run([sys.executable, str(RUNNER), "devices", str(out), modes, extent], check=True,
                    env=_environment(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
                    cwd=RUNNER.parent, timeout=600)
     assert out.read_text() == "ok"

@@ -7,7 +7,7 @@ import numpy as np
 import optax
 import pytest
 
-from apnjax import config, env, fields, preset, training
+from apnjax import agents, config, env, fields, preset, training
 from apnjax.agents import cell_batch, networks, optimiser, returns, rollouts
 from apnjax.env import EnvParams
 
@@ -28,7 +28,7 @@ def _fast(**changes):
 
 def _paper(**changes):
     return config.paper(SMALL, **{**TINY, "n_updates": 4, "curve_every": 2,
-                                  "episodes_per_update": 4, "paper_slots": 2, **changes})
+                                  "episodes_per_update": 4, "episode_slots": 2, **changes})
 
 
 def _is_key(x):
@@ -126,7 +126,7 @@ def test_paper_loss_by_hand_ignores_steps_after_the_end():
 
     @jax.jit
     def gradients(episodes):
-        batch = rollouts.paper_batch(episodes, nets.critic, critic_params, cfg)
+        batch = rollouts.monte_carlo_batch(episodes, nets.critic, critic_params, cfg)
         return cell_batch.cell_gradients(nets, actor_params, critic_params, batch, cfg)
 
     for garbage in (8, 150):
@@ -137,8 +137,17 @@ def test_paper_loss_by_hand_ignores_steps_after_the_end():
     assert not np.any(networks.table(grads[1])[untouched])
 
 
-def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
-    cfg = _fast(entropy_coef=0.05, clip_eps=0.1)
+def _a2c(**changes):
+    """The tiny fast configuration with synchronous A2C instead of PPO."""
+    ppo = _fast(**changes).algorithm
+    return config.replace(_fast(), algorithm=agents.A2C(
+        **{f.name: getattr(ppo, f.name) for f in dataclasses.fields(agents.A2C)}))
+
+
+@pytest.mark.parametrize("algorithm", ["PPO", "A2C"])
+def test_loss_summed_per_cell_equals_the_per_sample_loss(algorithm):
+    # PPO: the clipped surrogate; A2C: the plain policy gradient of the same GAE advantages.
+    cfg = (_fast if algorithm == "PPO" else _a2c)(entropy_coef=0.05, clip_eps=0.1)
     nets, actor_params, critic_params = _nets_and_params(cfg)
     _, old_actor, _ = _nets_and_params(cfg, seed=1)  # the rollout policy differs: ratio != 1
     steps, envs = 6, 5
@@ -156,23 +165,28 @@ def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
     def reference_loss(actor_vars, critic_vars):
         values_all = nets.critic.apply(critic_vars, jnp.concatenate([obs, last_obs[None]]))
         fixed = jax.lax.stop_gradient(values_all)
-        advantage, target = returns.gae(rewards, fixed[:-1], fixed[1:], dones, cfg.discount,
-                                         cfg.gae_lambda)
+        algorithm_cfg = cfg.algorithm
+        advantage, target = returns.gae(rewards, fixed[:-1], fixed[1:], dones,
+                                         algorithm_cfg.discount, algorithm_cfg.gae_lambda)
         advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
         log_probs = jax.nn.log_softmax(nets.actor.apply(actor_vars, obs))
         log_pi = jnp.take_along_axis(log_probs, actions[..., None], -1)[..., 0]
-        ratio = jnp.exp(log_pi - old_log_prob)
-        clipped = jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps)
-        surrogate = jnp.minimum(ratio * advantage, clipped * advantage)
+        if algorithm == "PPO":
+            ratio = jnp.exp(log_pi - old_log_prob)
+            clipped = jnp.clip(ratio, 1 - algorithm_cfg.clip_eps, 1 + algorithm_cfg.clip_eps)
+            surrogate = jnp.minimum(ratio * advantage, clipped * advantage)
+        else:
+            surrogate = log_pi * advantage
         entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
         value_loss = jnp.mean((values_all[:-1] - target) ** 2)
-        return -jnp.mean(surrogate) - cfg.entropy_coef * jnp.mean(entropy) + value_loss
+        return -jnp.mean(surrogate) - algorithm_cfg.entropy_coef * jnp.mean(entropy) + value_loss
 
     expected = jax.grad(reference_loss, argnums=(0, 1))(actor_params, critic_params)
 
     @jax.jit
     def gradients(trans, last_obs):
-        batch = rollouts.fast_batch(trans, last_obs, nets.critic, critic_params, cfg)
+        batch = rollouts.gae_batch(trans, last_obs, nets.critic, critic_params, cfg,
+                                   keep_log_probs=algorithm == "PPO")
         return cell_batch.cell_gradients(nets, actor_params, critic_params, batch, cfg)
 
     _leaves_close(gradients(trans, last_obs), expected, rtol=1e-4, atol=1e-6)
@@ -181,10 +195,10 @@ def test_fast_loss_summed_per_cell_equals_the_per_sample_ppo_loss():
 # ----------------------------------------------------------------------------- rollout
 
 
-def test_paper_rollout_records_complete_episodes_in_a_slot_pool():
-    cfg = _paper(episodes_per_update=5, paper_slots=2)
+def test_episode_collection_records_complete_episodes_in_a_slot_pool():
+    cfg = _paper(episodes_per_update=5, episode_slots=2)
     nets, actor_params, _ = _nets_and_params(cfg)
-    episodes = jax.jit(lambda k: rollouts.paper_rollout(k, nets.actor, actor_params, cfg))(
+    episodes = jax.jit(lambda k: rollouts.collect_episodes(k, nets.actor, actor_params, cfg))(
         jax.random.key(3))
     lengths = np.asarray(episodes.lengths)
     assert np.all(lengths >= 1) and np.all(lengths <= SMALL.max_steps)
@@ -226,7 +240,7 @@ def _batch_over(cells, cfg, seed):
     actions = jax.random.randint(jax.random.key(seed + 1), (1, n), 0, 8)
     episodes = rollouts.Episodes(jnp.asarray(cells)[None], actions, rewards, jnp.array([n]),
                                  jnp.array([False]), jnp.int32(n))
-    return rollouts.paper_batch(episodes, nets.critic, critic_params, cfg)
+    return rollouts.monte_carlo_batch(episodes, nets.critic, critic_params, cfg)
 
 
 @pytest.mark.parametrize("clip", [None, 0.05])
@@ -244,13 +258,13 @@ def test_lazy_rows_equal_dense_adam_when_every_row_is_visited(clip):
         return states
 
     dense_states = two_steps(dense)
-    lazy_states = two_steps(dataclasses.replace(dense, row_updates="lazy"))
+    lazy_states = two_steps(config.replace(dense, row_updates="lazy"))
     for d, z in zip(dense_states, lazy_states, strict=True):
         _leaves_close(d.params, z.params, rtol=1e-6, atol=1e-7)
         dense_nu = optax.tree_utils.tree_get(d.opt_state, "nu")
         np.testing.assert_allclose(z.table_moments.nu, networks.table(dense_nu), rtol=1e-5)
     if clip is not None:  # the clip acted (Adam's second step sees the gradients' ratio)
-        unclipped = two_steps(dataclasses.replace(dense, max_grad_norm=None))
+        unclipped = two_steps(config.replace(dense, max_grad_norm=None))
         assert not np.allclose(networks.table(unclipped[0].params),
                                networks.table(dense_states[0].params))
 
@@ -259,7 +273,7 @@ def test_lazy_rows_leave_unvisited_rows_alone_unlike_dense_momentum():
     env_params = dataclasses.replace(SMALL, resolution=(3, 3), max_steps=12)
     dense = config.paper(env_params, **{**TINY, "row_chunk": 4}, row_updates="dense",
                          actor_lr=1e-2, critic_lr=1e-2)
-    lazy = dataclasses.replace(dense, row_updates="lazy")
+    lazy = config.replace(dense, row_updates="lazy")
     first = _batch_over([0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], dense, seed=6)
     second = _batch_over([0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1], dense, seed=7)
     for cfg, moves in ((lazy, False), (dense, True)):
@@ -274,12 +288,15 @@ def test_lazy_rows_leave_unvisited_rows_alone_unlike_dense_momentum():
 # ----------------------------------------------------------------------------- training
 
 
-@pytest.mark.parametrize("mode", ["fast", pytest.param("paper", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("mode", ["fast", pytest.param("paper", marks=pytest.mark.slow),
+                                  pytest.param("a2c", marks=pytest.mark.slow)])
 def test_small_flowless_box_learns_the_straight_path(mode):
     if mode == "fast":
         cfg = _fast(n_envs=32, n_updates=160, curve_every=40)
+    elif mode == "a2c":
+        cfg = config.replace(_a2c(), n_envs=32, n_updates=320, curve_every=40)
     else:
-        cfg = _paper(n_updates=600, curve_every=200, episodes_per_update=10, paper_slots=5,
+        cfg = _paper(n_updates=600, curve_every=200, episodes_per_update=10, episode_slots=5,
                      actor_lr=3e-3, critic_lr=3e-3, row_updates="lazy")
     result = training.train(cfg, seeds=4, progress=False)
     times = np.asarray(result.arrival_time)
@@ -312,9 +329,10 @@ def test_same_key_same_result_bit_for_bit_and_other_keys_differ():
     assert not np.array_equal(networks.table(first.params), networks.table(other.params))
 
 
-@pytest.mark.parametrize("mode", ["fast", "paper"])
+@pytest.mark.parametrize("mode", ["fast", "paper",
+                                  pytest.param("a2c", marks=pytest.mark.slow)])
 def test_vmap_over_seeds_equals_a_loop_over_seeds(mode):
-    cfg = _fast() if mode == "fast" else _paper()
+    cfg = {"fast": _fast, "paper": _paper, "a2c": _a2c}[mode]()
     together = training.train(cfg, seeds=2, key=1, progress=False)
     keys = jax.random.split(jax.random.key(1), 2)
     one_seed = jax.jit(training.make_train(cfg))
@@ -343,7 +361,7 @@ def test_a_second_call_does_not_compile_again():
     jax.monitoring.register_event_duration_secs_listener(listener)
     try:
         training.train(cfg, seeds=2, key=3, progress=False)
-        training.train(dataclasses.replace(cfg, actor_lr=1e-3), seeds=2, progress=False)
+        training.train(config.replace(cfg, actor_lr=1e-3), seeds=2, progress=False)
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
     assert compiles == []
@@ -397,26 +415,42 @@ def test_progress_bar_runs(capsys):
     assert "update" in capsys.readouterr().err
 
 
-def test_preset_modes_give_the_paper_and_fast_configs():
+def test_recipes_give_the_paper_and_fast_configs():
     paper_cfg = config.as_config(preset("linear-I"))
-    assert paper_cfg.mode == "paper" and paper_cfg.n_updates == 26_000
-    assert (paper_cfg.actor_lr, paper_cfg.critic_lr) == (1e-4, 2e-4)
-    assert paper_cfg.critic_width == 53 * 53 and paper_cfg.actor_hidden == (250, 50)
+    assert paper_cfg == config.paper(preset("linear-I"))
+    assert isinstance(paper_cfg.algorithm, agents.EpisodicA2C) and paper_cfg.n_updates == 26_000
+    assert (paper_cfg.algorithm.actor_lr, paper_cfg.algorithm.critic_lr) == (1e-4, 2e-4)
+    assert paper_cfg.critic_width == 53 * 53 and paper_cfg.algorithm.actor_hidden == (250, 50)
     assert paper_cfg.n_updates % paper_cfg.curve_every == 0
-    fast_cfg = config.as_config(preset("linear-I", mode="fast"))
-    assert fast_cfg.mode == "fast" and fast_cfg.row_updates == "lazy"
-    with pytest.raises(ValueError, match="mode must be one of"):
-        preset("linear-I", mode="slow")
+    # The paper's length is counted in episodes: fewer per update, more updates.
+    assert config.paper(preset("linear-I"), episodes_per_update=5).n_updates == 52_000
+    fast_cfg = config.fast(preset("linear-I"))
+    assert isinstance(fast_cfg.algorithm, agents.PPO) and fast_cfg.algorithm.row_updates == "lazy"
+    assert config.recipe("fast", preset("linear-I")) == fast_cfg
+    with pytest.raises(ValueError, match="recipe must be one of"):
+        config.recipe("slow", preset("linear-I"))
+
+
+def test_each_algorithm_has_its_own_settings():
+    with pytest.raises(ValueError, match="EpisodicA2C configurations have no setting clip_eps"):
+        _paper(clip_eps=0.1)
+    with pytest.raises(ValueError, match="A2C configurations have no setting n_epochs"):
+        config.replace(_fast(), algorithm=agents.A2C(), n_epochs=3)
+    with pytest.raises(TypeError, match="algorithm must be one of"):
+        config.TrainConfig(env=SMALL, algorithm=agents.Hyperparameters())
+    a2c = config.replace(_fast(), algorithm=agents.A2C(n_envs=16, n_steps=8, **TINY))
+    assert "clip_eps" not in config.sweepable(a2c) and "gae_lambda" in config.sweepable(a2c)
+    assert a2c.adam_steps == a2c.n_updates and _fast().adam_steps == 2 * _fast().n_updates
 
 
 @pytest.mark.parametrize(
     ("changes", "message"),
     [
         ({"n_updates": 10, "curve_every": 3}, "curve_every"),
-        ({"paper_slots": 20}, "paper_slots"),
+        ({"episode_slots": 20}, "episode_slots"),
         ({"discount": 1.5}, "discount"),
         ({"actor_lr": -1.0}, "actor_lr"),
-        ({"mode": "slow"}, "mode"),
+        ({"mode": "slow"}, "no setting mode"),
         ({"row_updates": "sparse"}, "row_updates"),
         ({"critic_hidden": 0}, "critic_hidden"),
     ],
@@ -489,8 +523,8 @@ def test_exploring_starts_must_be_a_fraction():
 
 def test_reward_leaves_of_the_environment_are_replaced_and_swept_by_name():
     cfg = config.replace(_paper(), timeout_penalty_multiplier=1.0, discount=0.9)
-    assert float(cfg.env.timeout_penalty_multiplier) == 1.0 and float(cfg.discount) == 0.9
-    assert "timeout_penalty_multiplier" in config.SWEEPABLE
+    assert float(cfg.env.timeout_penalty_multiplier) == 1.0 and float(cfg.algorithm.discount) == 0.9
+    assert "timeout_penalty_multiplier" in config.sweepable(cfg)
     swept = training.sweep(_paper(n_updates=2, curve_every=2), seeds=1, progress=False,
                            timeout_penalty_multiplier=[0.0, 1.0])
     assert [float(r.config.env.timeout_penalty_multiplier) for r in swept] == [0.0, 1.0]

@@ -1,12 +1,20 @@
-"""Agents: the paper's networks and how they learn.
+"""Agents: the paper's networks, the three algorithms and the parts they share.
 
-``networks`` (actor and critic with a row-lookup first layer), ``rollouts`` (the stochastic
-policy's episodes and the batches they make), ``returns`` (Monte-Carlo returns, GAE),
-``cell_batch`` (a batch summed per distinct cell; gradients row by row), ``optimiser``
-(optax's Adam, dense or on the visited rows) and ``row_adam`` (the row Adam as an optax
-transformation). ``apnjax.train`` puts them together.
+The algorithms, one file and one hyperparameter class each: ``episodic_a2c.EpisodicA2C``
+(the paper's A2C: complete episodes, Monte-Carlo returns), ``a2c.A2C`` (synchronous A2C on
+auto-resetting episodes with GAE) and ``ppo.PPO``; ``hyperparameters`` holds what they
+share. The parts: ``networks`` (actor and critic with a row-lookup first layer),
+``rollouts`` (the stochastic policy's episodes and the batches they make), ``returns``
+(Monte-Carlo returns, GAE), ``cell_batch`` (a batch summed per distinct cell; gradients row
+by row), ``optimiser`` (optax's Adam, dense or on the visited rows) and ``row_adam`` (the
+row Adam as an optax transformation). ``apnjax.train`` puts them together.
 """
 
+from apnjax.agents.a2c import A2C
+from apnjax.agents.episodic_a2c import EpisodicA2C
+from apnjax.agents.hyperparameters import Hyperparameters, VectorisedHyperparameters
 from apnjax.agents.networks import Actor, CellDense, Critic, greedy_rollout, make_networks
+from apnjax.agents.ppo import PPO
 
-__all__ = ["Actor", "CellDense", "Critic", "greedy_rollout", "make_networks"]
+__all__ = ["A2C", "PPO", "Actor", "CellDense", "Critic", "EpisodicA2C", "Hyperparameters",
+           "VectorisedHyperparameters", "greedy_rollout", "make_networks"]

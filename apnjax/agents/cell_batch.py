@@ -21,7 +21,7 @@ from jax import lax
 
 from apnjax.agents import networks
 
-if TYPE_CHECKING:  # agents sit above the config layer: they only read its fields
+if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.config import TrainConfig
 
 Array = jax.Array
@@ -36,7 +36,7 @@ class CellBatch(NamedTuple):
         advantage_pos: (U, n_headings) sum over the samples of (cell, action) of
             actor weight x advantage, where the advantage is positive.
         advantage_neg: the same where it is negative.
-        old_log_prob: (U, n_headings) log pi_old(a|cell) of the sampled pairs (fast mode).
+        old_log_prob: (U, n_headings) log pi_old(a|cell) of the sampled pairs (PPO).
         entropy_weight: (U,) sum of the actor weights of the cell's samples.
         value_weight: (U,) sum of the critic weights w of the cell's samples.
         value_moment: (U,) sum of w x value target.
@@ -69,7 +69,8 @@ class Networks(NamedTuple):
 
 def networks_for(cfg: TrainConfig) -> Networks:
     """The modules that ``cfg`` asks for (paper widths unless it says otherwise)."""
-    return Networks(*networks.make_networks(cfg.env, cfg.actor_hidden, cfg.critic_width))
+    return Networks(*networks.make_networks(cfg.env, cfg.algorithm.actor_hidden,
+                                               cfg.critic_width))
 
 
 def both(fn, *pairs) -> tuple:
@@ -84,7 +85,7 @@ def loop_count(count: Array, axes) -> Array:
 
 def index_cells(cells: Array, valid: Array, cfg: TrainConfig) -> CellIndex:
     """The distinct cells among the ``valid`` entries of ``cells``, padded to whole chunks."""
-    n_cells, chunk = cfg.env.n_cells, cfg.row_chunk
+    n_cells, chunk = cfg.env.n_cells, cfg.algorithm.row_chunk
     size = chunk * math.ceil(min(cells.size, n_cells + 1) / chunk)
     keyed = jnp.where(valid, cells, n_cells)
     # Cell indices are small integers: mark the visited ones instead of sorting the samples.
@@ -101,7 +102,8 @@ def _chunk_of(array: Array, index: Array, chunk: int) -> Array:
 
 def over_chunks(n_unique: Array, cfg: TrainConfig, axes, body, initial):
     """``lax.fori_loop`` of ``body(i, carry)`` over the chunks of ``n_unique`` cells."""
-    chunks = loop_count((n_unique + cfg.row_chunk - 1) // cfg.row_chunk, axes)
+    chunk = cfg.algorithm.row_chunk
+    chunks = loop_count((n_unique + chunk - 1) // chunk, axes)
     return lax.fori_loop(0, chunks, body, initial)
 
 
@@ -113,7 +115,7 @@ def _gather(variables, cells: Array, n_cells: int):
 def cell_values(critic: networks.Critic, variables, index: CellIndex, cfg: TrainConfig,
             axes) -> Array:
     """V of every distinct cell of ``index``, computed chunk by chunk."""
-    chunk = cfg.row_chunk
+    chunk = cfg.algorithm.row_chunk
     on_rows = critic.clone(n_cells=chunk)
 
     def body(i, values):
@@ -136,7 +138,7 @@ def aggregate(index: CellIndex, actions: Array, valid: Array, actor_weight: Arra
         valid: which samples count.
         actor_weight, advantages: each sample's policy-loss weight and advantage.
         value_weight, targets: each sample's value-loss weight and value target.
-        old_log_prob: the rollout policy's log-probabilities (fast mode), or None.
+        old_log_prob: the rollout policy's log-probabilities (PPO), or None.
         n_headings: the number of actions.
 
     Returns:
@@ -176,16 +178,18 @@ def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
     restricted to the chunk's rows; the two losses share no parameters)."""
     cells = jnp.arange(data.cells.shape[0])
     log_probs = jax.nn.log_softmax(nets.actor.apply(actor_rows, cells))
-    if cfg.mode == "paper":
+    clip = cfg.algorithm.ratio_clip
+    if clip is None:  # the plain policy gradient (both A2Cs)
         surrogate = log_probs * (data.advantage_pos + data.advantage_neg)
     else:
         # Per sample min(r A, clip(r) A) = A min(r, 1 + eps) for A > 0, A max(r, 1 - eps)
         # for A < 0; r is shared by all samples of a (cell, action) pair.
         ratio = jnp.exp(log_probs - data.old_log_prob)
-        surrogate = (jnp.minimum(ratio, 1.0 + cfg.clip_eps) * data.advantage_pos
-                     + jnp.maximum(ratio, 1.0 - cfg.clip_eps) * data.advantage_neg)
+        surrogate = (jnp.minimum(ratio, 1.0 + clip) * data.advantage_pos
+                     + jnp.maximum(ratio, 1.0 - clip) * data.advantage_neg)
     entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
-    actor_loss = -jnp.sum(surrogate) - cfg.entropy_coef * jnp.sum(data.entropy_weight * entropy)
+    entropy_bonus = cfg.algorithm.entropy_coef * jnp.sum(data.entropy_weight * entropy)
+    actor_loss = -jnp.sum(surrogate) - entropy_bonus
     values = nets.critic.apply(critic_rows, cells)
     # sum_j w_j (V - Q_j)^2 = W V^2 - 2 V sum_j w_j Q_j + a constant.
     critic_loss = jnp.sum(data.value_weight * values**2 - 2.0 * data.value_moment * values)
@@ -195,7 +199,7 @@ def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
 def chunk_gradients(actor_params, critic_params, batch: CellBatch, i: Array,
                     nets: Networks, cfg: TrainConfig):
     """(cells of chunk i, actor gradient, critic gradient); tables restricted to the chunk."""
-    chunk = cfg.row_chunk
+    chunk = cfg.algorithm.row_chunk
     data = jax.tree.map(lambda x: _chunk_of(x, i, chunk), batch._replace(n_unique=None))
     on_rows = Networks(nets.actor.clone(n_cells=chunk), nets.critic.clone(n_cells=chunk))
     gradient = jax.grad(_chunk_loss, argnums=(0, 1))
@@ -214,7 +218,7 @@ def cell_gradients(nets: Networks, actor_params, critic_params, batch: CellBatch
         nets: the (actor, critic) modules.
         actor_params, critic_params: their variables.
         batch: the samples, summed per cell.
-        cfg: the configuration (mode, clip, entropy, chunk size).
+        cfg: the configuration (the algorithm's clip, entropy weight, chunk size).
         axes: vmap axis names shared by the seeds, or None.
 
     Returns:

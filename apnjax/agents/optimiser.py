@@ -29,7 +29,7 @@ from apnjax.agents.cell_batch import (
 )
 from apnjax.agents.row_adam import scale_by_row_adam
 
-if TYPE_CHECKING:  # agents sit above the config layer: they only read its fields
+if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.config import TrainConfig
 
 Array = jax.Array
@@ -53,24 +53,24 @@ class NetworkState(NamedTuple):
 
 
 def _schedule(learning_rate, cfg: TrainConfig):
-    return optax.linear_schedule(learning_rate, learning_rate * cfg.final_lr_fraction,
+    return optax.linear_schedule(learning_rate, learning_rate * cfg.algorithm.final_lr_fraction,
                                  cfg.adam_steps)
 
 
 def _optimizer(learning_rate, cfg: TrainConfig, clip: bool) -> optax.GradientTransformation:
     """Adam with the run's decaying rate; clipped to ``max_grad_norm`` if ``clip``."""
     adam = optax.adam(_schedule(learning_rate, cfg))  # b1 0.9, b2 0.999, eps 1e-8 (PyTorch's)
-    if not clip or cfg.max_grad_norm is None:
+    if not clip or cfg.algorithm.max_grad_norm is None:
         return adam
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
+    return optax.chain(optax.clip_by_global_norm(cfg.algorithm.max_grad_norm), adam)
 
 
 def _learning_rates(cfg: TrainConfig) -> tuple[float, float]:
-    return cfg.actor_lr, cfg.critic_lr
+    return cfg.algorithm.actor_lr, cfg.algorithm.critic_lr
 
 
 def init_network(module, key: Array, cfg: TrainConfig) -> NetworkState:
-    """Initial variables of ``module`` and the optimiser state that ``cfg.row_updates`` needs."""
+    """Initial variables of ``module`` and the optimiser state its ``row_updates`` needs."""
     return network_state(module.init(key, jnp.zeros((), jnp.int32)), cfg)
 
 
@@ -78,7 +78,7 @@ def network_state(params, cfg: TrainConfig) -> NetworkState:
     """``params`` with a fresh optimiser state (zero moments, step 0) of the layout ``cfg`` uses."""
     step = jnp.zeros((), jnp.int32)
     # The state's layout does not depend on the learning rate.
-    if cfg.row_updates == "dense":
+    if cfg.algorithm.row_updates == "dense":
         return NetworkState(params, _optimizer(1.0, cfg, True).init(params), None, step)
     shared = networks.without_table(params)
     return NetworkState(params, _optimizer(1.0, cfg, False).init(shared),
@@ -94,10 +94,11 @@ def _dense_step(state: NetworkState, grads, learning_rate, cfg: TrainConfig) -> 
 
 def _global_norm_scale(squared_norm: Array, cfg: TrainConfig) -> Array:
     """optax.clip_by_global_norm's factor for a gradient of this squared norm."""
-    if cfg.max_grad_norm is None:
+    max_norm = cfg.algorithm.max_grad_norm
+    if max_norm is None:
         return jnp.float32(1.0)
     norm = jnp.sqrt(squared_norm)
-    return jnp.where(norm < cfg.max_grad_norm, 1.0, cfg.max_grad_norm / norm)
+    return jnp.where(norm < max_norm, 1.0, max_norm / norm)
 
 
 def _squared_norm(tree) -> Array:
@@ -132,7 +133,7 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
         The updated (actor, critic).
     """
     rates = _learning_rates(cfg)
-    if cfg.row_updates == "dense":
+    if cfg.algorithm.row_updates == "dense":
         grads = cell_gradients(nets, actor.params, critic.params, batch, cfg, axes)
         return both(lambda s, g, lr: _dense_step(s, g, lr, cfg), (actor, critic), grads, rates)
 
@@ -150,7 +151,7 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
         return both(lambda t, g: jax.tree.map(jnp.add, t, networks.without_table(g)), totals,
                     grads)
 
-    if cfg.max_grad_norm is None:
+    if cfg.algorithm.max_grad_norm is None:
         def body(i, carry):
             states, totals = carry
             visited, *grads = gradients(states, i)

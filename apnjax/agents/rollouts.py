@@ -1,9 +1,10 @@
-"""Rollouts of the stochastic policy and the batches they make.
+"""Rollouts of the stochastic policy and the batches they make, for every algorithm.
 
-Paper mode runs ``episodes_per_update`` complete episodes in ``paper_slots`` slots (a slot
-whose episode ends starts the next one, so few simulated steps are dead) and takes
-Monte-Carlo returns; fast mode steps ``n_envs`` auto-resetting episodes ``n_steps`` times and
-takes GAE. Either way the samples end up summed per cell in a ``cell_batch.CellBatch``.
+``collect_episodes`` runs ``episodes_per_update`` complete episodes in ``episode_slots``
+slots (a slot whose episode ends starts the next one, so few simulated steps are dead) and
+``monte_carlo_batch`` takes their returns (``episodic_a2c``); ``collect_steps`` steps
+``n_envs`` auto-resetting episodes ``n_steps`` times and ``gae_batch`` takes GAE (``a2c``,
+``ppo``). Either way the samples end up summed per cell in a ``cell_batch.CellBatch``.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from jax import lax
 from apnjax import env as environment
 from apnjax.agents import cell_batch, networks, returns
 
-if TYPE_CHECKING:  # agents sit above the config layer: they only read its fields
+if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.config import TrainConfig
 
 Array = jax.Array
@@ -25,7 +26,7 @@ Array = jax.Array
 
 def episode_start(key: Array, cfg: TrainConfig) -> tuple[Array, environment.EnvState]:
     """Where a training episode starts: the environment's start, or with probability
-    ``cfg.exploring_starts`` a point drawn uniformly over the domain (outside the target).
+    ``cfg.algorithm.exploring_starts`` a point drawn uniformly over the domain (outside the target).
 
     Exploring starts (Sutton & Barto) let episodes begin where the target is easy to find,
     so values spread back from it; they are a departure from the paper, which always starts
@@ -42,7 +43,7 @@ def episode_start(key: Array, cfg: TrainConfig) -> tuple[Array, environment.EnvS
     point = lower + jax.random.uniform(point_key, (2,)) * (upper - lower)
     target = jnp.asarray(env_params.target, dtype=jnp.float32)
     outside_target = jnp.linalg.norm(point - target) > env_params.target_radius
-    explore = (jax.random.uniform(choice_key) < cfg.exploring_starts) & outside_target
+    explore = (jax.random.uniform(choice_key) < cfg.algorithm.exploring_starts) & outside_target
     position = jnp.where(explore, point, state.position)
     obs = jnp.where(explore, environment.cell_index(position, env_params), obs)
     return obs, state._replace(position=position)
@@ -79,7 +80,7 @@ def _sample(key: Array, actor: networks.Actor, params, obs: Array) -> tuple[Arra
 
 
 class Episodes(NamedTuple):
-    """Paper mode's K complete episodes, padded to ``max_steps``.
+    """K complete episodes, padded to ``max_steps``.
 
     Attributes:
         cells: (K, max_steps) the observed cell before each step (0 after the end).
@@ -98,15 +99,17 @@ class Episodes(NamedTuple):
     iterations: Array
 
 
-def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
+def collect_episodes(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
                   axes=None) -> Episodes:
-    """Runs ``episodes_per_update`` complete episodes in ``paper_slots`` parallel slots.
+    """Runs ``episodes_per_update`` complete episodes in ``episode_slots`` parallel slots.
 
     A slot whose episode ends starts the next unstarted one, so the loop runs about
     sum(lengths) / slots steps; a slot with nothing left to run idles.
     """
     env_params = cfg.env
-    episodes, slots, max_steps = cfg.episodes_per_update, cfg.paper_slots, env_params.max_steps
+    algorithm = cfg.algorithm
+    episodes, slots = algorithm.episodes_per_update, algorithm.episode_slots
+    max_steps = env_params.max_steps
     # Every episode's start, drawn once: the loop only looks its slot's up.
     starts_obs, starts_state = _episode_starts(jax.random.fold_in(key, 2), cfg, episodes)
     step = jax.vmap(environment.step, in_axes=(_env_key_axis(env_params), 0, 0, None))
@@ -164,9 +167,9 @@ def paper_rollout(key: Array, actor: networks.Actor, params, cfg: TrainConfig,
                     carry["arrived"], carry["iterations"])
 
 
-def paper_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg: TrainConfig,
+def monte_carlo_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg: TrainConfig,
                 axes=None) -> cell_batch.CellBatch:
-    """The paper's update targets, summed per cell.
+    """The paper's update targets (Algorithm 1), summed per cell.
 
     Q is the discounted return to go, A = Q - V(s); the policy loss
     -(1/K) sum_i sum_t log pi A gives every sample the actor weight 1/K and the critic loss
@@ -186,7 +189,7 @@ def paper_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg:
     live = jnp.arange(max_steps) < episodes.lengths[:, None]
     index = cell_batch.index_cells(episodes.cells, live, cfg)
     values_of = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
-    returns_to_go = returns.discounted_returns(episodes.rewards, live, cfg.discount)
+    returns_to_go = returns.discounted_returns(episodes.rewards, live, cfg.algorithm.discount)
     actor_weight = jnp.full(live.shape, 1.0 / n_episodes)
     value_weight = jnp.broadcast_to(
         1.0 / (n_episodes * jnp.maximum(episodes.lengths, 1)[:, None]), live.shape
@@ -196,8 +199,19 @@ def paper_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg:
                            cfg.env.n_headings)
 
 
+class UpdateStats(NamedTuple):
+    """What one update saw: sums over the episodes that ended during it."""
+
+    episodes: Array
+    return_sum: Array
+    length_sum: Array
+    arrivals: Array
+    live_steps: Array
+    simulated_steps: Array
+
+
 class EnvPool(NamedTuple):
-    """Fast mode: the auto-resetting episodes carried from one update to the next."""
+    """The auto-resetting episodes carried from one update to the next."""
 
     state: environment.EnvState
     obs: Array
@@ -206,12 +220,13 @@ class EnvPool(NamedTuple):
 
 def new_pool(key: Array, cfg: TrainConfig) -> EnvPool:
     """``n_envs`` new episodes (see ``episode_start``)."""
-    obs, state = _episode_starts(key, cfg, cfg.n_envs)
-    return EnvPool(state, obs, jnp.zeros(cfg.n_envs))
+    n_envs = cfg.algorithm.n_envs
+    obs, state = _episode_starts(key, cfg, n_envs)
+    return EnvPool(state, obs, jnp.zeros(n_envs))
 
 
 class Transitions(NamedTuple):
-    """Fast mode's rollout: (n_steps, n_envs) arrays of auto-resetting episodes.
+    """A rollout of auto-resetting episodes: (n_steps, n_envs) arrays of auto-resetting episodes.
 
     Attributes:
         obs: the cell observed before the step.
@@ -234,16 +249,16 @@ class Transitions(NamedTuple):
     arrived: Array
 
 
-def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
+def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
                  cfg: TrainConfig) -> tuple[EnvPool, Transitions]:
     """Steps the pool's ``n_envs`` episodes ``n_steps`` times, restarting those that end.
 
     Returns:
         (the pool after the last step, the ``Transitions``).
     """
-    env_params = cfg.env
+    env_params, n_envs, n_steps = cfg.env, cfg.algorithm.n_envs, cfg.algorithm.n_steps
     step = jax.vmap(environment.step, in_axes=(_env_key_axis(env_params), 0, 0, None))
-    if cfg.n_envs * cfg.n_steps >= env_params.n_cells:
+    if n_envs * n_steps >= env_params.n_cells:
         # More forward passes than cells: evaluate the policy of every cell once (the
         # parameters do not change during the rollout) and look it up.
         table = jax.nn.log_softmax(actor.apply(params, jnp.arange(env_params.n_cells)))
@@ -257,24 +272,25 @@ def fast_rollout(key: Array, pool: EnvPool, actor: networks.Actor, params,
     def one_step(pool, step_key):
         action, log_prob = _sample_from(step_key, log_policy(pool.obs))
         obs, state, reward, terminated, truncated, info = step(
-            _env_keys(step_key, cfg.n_envs, env_params), pool.state, action, env_params)
+            _env_keys(step_key, n_envs, env_params), pool.state, action, env_params)
         done = terminated | truncated
         episode_return = pool.episode_return + reward
         record = Transitions(pool.obs, action, log_prob, reward, done,
                               jnp.where(done, episode_return, 0.0),
                               jnp.where(done, state.step, 0), done & info["arrived"])
-        start_obs, start_state = _episode_starts(jax.random.fold_in(step_key, 1), cfg,
-                                                 cfg.n_envs)
+        start_obs, start_state = _episode_starts(jax.random.fold_in(step_key, 1), cfg, n_envs)
         obs, state = environment.auto_reset(done, (start_obs, start_state), (obs, state))
         pool = EnvPool(state, obs, jnp.where(done, 0.0, episode_return))
         return pool, record
 
-    return lax.scan(one_step, pool, jax.random.split(key, cfg.n_steps))
+    return lax.scan(one_step, pool, jax.random.split(key, n_steps))
 
 
-def fast_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, critic_params,
-               cfg: TrainConfig, axes=None) -> cell_batch.CellBatch:
-    """Fast mode's PPO targets (GAE advantages, value targets), summed per cell.
+def gae_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, critic_params,
+              cfg: TrainConfig, axes=None,
+              keep_log_probs: bool = True) -> cell_batch.CellBatch:
+    """GAE advantages and value targets, summed per cell (with the rollout's
+    log-probabilities if ``keep_log_probs``: PPO's ratio needs them).
 
     Every sample gets the weight 1/(n_steps n_envs) in the policy, entropy and value losses.
 
@@ -292,14 +308,34 @@ def fast_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, cri
     index = cell_batch.index_cells(observed, jnp.ones(observed.shape, bool), cfg)
     values = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
     advantages, targets = returns.gae(trans.rewards, values[:-1], values[1:], trans.dones,
-                                      cfg.discount, cfg.gae_lambda)
-    if cfg.normalize_advantages:
+                                      cfg.algorithm.discount, cfg.algorithm.gae_lambda)
+    if cfg.algorithm.normalize_advantages:
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
     weight = jnp.full(advantages.shape, 1.0 / advantages.size)
     return cell_batch.aggregate(index._replace(inverse=index.inverse[:-1]), trans.actions,
                            jnp.ones(advantages.shape, bool), weight, advantages, weight,
-                           targets, trans.log_probs, cfg.env.n_headings)
+                           targets, trans.log_probs if keep_log_probs else None,
+                           cfg.env.n_headings)
 
 
-__all__ = ["EnvPool", "Episodes", "Transitions", "episode_start", "fast_batch", "fast_rollout",
-           "new_pool", "paper_batch", "paper_rollout"]
+def collect_step_batch(key: Array, pool: EnvPool, nets: cell_batch.Networks, actor_params,
+                       critic_params, cfg: TrainConfig, axes, keep_log_probs: bool):
+    """One update's data on auto-resetting episodes: ``collect_steps``, then ``gae_batch``.
+
+    Returns:
+        (``cell_batch.CellBatch``, the pool after the last step, ``UpdateStats``).
+    """
+    pool, trans = collect_steps(key, pool, nets.actor, actor_params, cfg)
+    batch = gae_batch(trans, pool.obs, nets.critic, critic_params, cfg, axes, keep_log_probs)
+    samples = jnp.int32(trans.obs.size)
+    stats = UpdateStats(
+        episodes=jnp.sum(trans.dones), return_sum=jnp.sum(trans.returns),
+        length_sum=jnp.sum(trans.lengths), arrivals=jnp.sum(trans.arrived),
+        live_steps=samples, simulated_steps=samples,
+    )
+    return batch, pool, stats
+
+
+__all__ = ["EnvPool", "Episodes", "Transitions", "UpdateStats", "collect_episodes",
+           "collect_step_batch", "collect_steps", "episode_start", "gae_batch",
+           "monte_carlo_batch", "new_pool"]

@@ -1,0 +1,115 @@
+"""What every algorithm here shares: the networks, Adam, the discount and exploration.
+
+``Hyperparameters`` is the base of the three algorithms' own classes
+(``episodic_a2c.EpisodicA2C``, ``a2c.A2C``, ``ppo.PPO``); it is not trained by itself. Its
+leaves (learning rates, discount, entropy weight, exploring starts, ...) may be traced and
+vmapped, so ``apnjax.sweep`` runs many values in one compiled program; its static fields fix
+shapes and code paths.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from apnjax import _checks
+from apnjax._pytree import pytree_dataclass, static
+
+ROW_UPDATES = ("dense", "lazy")
+
+
+@pytree_dataclass
+class Hyperparameters:
+    """The settings the algorithms share (the base of their frozen pytree dataclasses).
+
+    Attributes:
+        actor_lr: Adam learning rate of the actor (paper: 1e-4).
+        critic_lr: Adam learning rate of the critic (paper: 2e-4).
+        final_lr_fraction: both learning rates decay linearly to this fraction of their
+            initial value over the run's Adam steps (1.0: constant).
+        discount: the discount of returns, in (0, 1].
+        entropy_coef: weight of the entropy bonus (>= 0; paper: 0).
+        exploring_starts: the fraction of training episodes that start at a point drawn
+            uniformly over the domain instead of ``env.start`` (in [0, 1]; paper: 0). A
+            departure from the paper that lets exploration find the target from nearby; the
+            greedy evaluation always starts at ``env.start``.
+        max_grad_norm: clip each network's gradient to this global norm; None: no clipping.
+        actor_hidden: widths of the actor's hidden layers (paper: (250, 50)).
+        critic_hidden: width of the critic's hidden layer; None: the number of cells (paper).
+        row_updates: how the cell tables (the first layer of both networks, one row per cell)
+            are optimised: ``"dense"`` is ordinary Adam over the whole table (what PyTorch
+            does); ``"lazy"`` updates only the rows of cells visited in the batch, with Adam
+            moments kept per row (unvisited rows keep their moments and do not move). Lazy
+            costs work proportional to the visited cells instead of the whole table.
+        row_chunk: cells processed together when the networks are updated.
+    """
+
+    # Set by each algorithm: how it is named in reports.
+    name: ClassVar[str] = ""
+
+    actor_lr: Any = 1e-4
+    critic_lr: Any = 2e-4
+    final_lr_fraction: Any = 1.0
+    discount: Any = 0.99
+    entropy_coef: Any = 0.0
+    exploring_starts: Any = 0.0
+    max_grad_norm: float | None = static(default=None)
+    actor_hidden: tuple[int, ...] = static(default=(250, 50))
+    critic_hidden: int | None = static(default=None)
+    row_updates: str = static(default="dense")
+    row_chunk: int = static(default=64)
+
+    def __post_init__(self):
+        _checks.one_of("row_updates", self.row_updates, ROW_UPDATES)
+        _checks.integer_at_least("row_chunk", self.row_chunk, 1)
+        if not isinstance(self.actor_hidden, tuple) or not self.actor_hidden:
+            raise ValueError(f"actor_hidden must be a non-empty tuple, got {self.actor_hidden!r}")
+        for width in self.actor_hidden:
+            _checks.integer_at_least("actor_hidden widths", width, 1)
+        if self.critic_hidden is not None:
+            _checks.integer_at_least("critic_hidden", self.critic_hidden, 1)
+        if self.max_grad_norm is not None:
+            _checks.positive("max_grad_norm", self.max_grad_norm)
+        for name in ("actor_lr", "critic_lr"):
+            _checks.positive(name, getattr(self, name))
+        _checks.in_range("final_lr_fraction", self.final_lr_fraction, 0.0, 1.0, open_low=True)
+        _checks.in_range("discount", self.discount, 0.0, 1.0, open_low=True)
+        _checks.in_range("entropy_coef", self.entropy_coef, 0.0, float("inf"))
+        _checks.in_range("exploring_starts", self.exploring_starts, 0.0, 1.0)
+
+    @property
+    def epochs(self) -> int:
+        """Optimisation passes over each batch (one gradient step each)."""
+        return 1
+
+    @property
+    def ratio_clip(self):
+        """PPO's clip range of the probability ratio; None: the plain policy gradient."""
+        return None
+
+
+
+
+@pytree_dataclass
+class VectorisedHyperparameters(Hyperparameters):
+    """What the two algorithms on auto-resetting episodes (``A2C``, ``PPO``) add.
+
+    Attributes:
+        gae_lambda: lambda of generalised advantage estimation, in [0, 1].
+        n_envs: auto-resetting episodes run side by side.
+        n_steps: steps of each of them per update (the batch is n_envs x n_steps).
+        normalize_advantages: standardise the advantages over the batch.
+    """
+
+    gae_lambda: Any = 0.9
+    n_envs: int = static(default=256)
+    n_steps: int = static(default=16)
+    normalize_advantages: bool = static(default=False)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _checks.in_range("gae_lambda", self.gae_lambda, 0.0, 1.0)
+        for name in ("n_envs", "n_steps"):
+            _checks.integer_at_least(name, getattr(self, name), 1)
+
+
+__all__ = ["ROW_UPDATES", "Hyperparameters", "VectorisedHyperparameters"]
