@@ -72,3 +72,15 @@ def test_refinement_levels_keep_the_domain_and_scale_step_cells_and_radius():
     assert env.resolution == (19, 43) and env.max_steps == 200 and env.charge_partial_step
     assert float(env.dt) == float(env.target_radius) == 0.05
     assert refinement._level_env("shear-II", 1.0, 2, per_time=False).resolution == (76, 172)
+
+
+def test_algorithms_gives_a2c_every_setting_it_shares_with_the_fast_recipe():
+    from apnjax import agents, config, preset
+
+    algorithms = _script("algorithms")
+    fast = config.fast(preset("linear-I"))
+    a2c = algorithms.a2c_like(fast)
+    assert isinstance(a2c, agents.A2C)
+    for name in ("actor_lr", "critic_lr", "final_lr_fraction", "n_envs", "n_steps",
+                 "gae_lambda", "max_grad_norm", "critic_hidden", "row_updates"):
+        assert getattr(a2c, name) == getattr(fast.algorithm, name)

@@ -1,5 +1,6 @@
 """Optimal references: exact Zermelo solutions, a Hamilton-Jacobi ground truth for any field,
-a certified (flown) optimum from several methods, and the optimality gap of a path.
+a certified (flown) optimum from several methods, the optimum under noise (``stochastic``),
+and the optimality gap of a path.
 
 ``hj`` needs the ``hj-reachability`` package, imported only when ``hj`` runs.
 """
@@ -7,6 +8,7 @@ a certified (flown) optimum from several methods, and the optimality gap of a pa
 from apnjax.optimal.certification import CertifiedSolution, certified
 from apnjax.optimal.gap import OptimalityGap, optimality_gap
 from apnjax.optimal.hamilton_jacobi import ACCURACIES, HJSolution, hj
+from apnjax.optimal.markov_chain import StochasticSolution, stochastic
 from apnjax.optimal.zermelo import ExactSolution, exact
 
 __all__ = [
@@ -15,8 +17,10 @@ __all__ = [
     "ExactSolution",
     "HJSolution",
     "OptimalityGap",
+    "StochasticSolution",
     "certified",
     "exact",
     "hj",
     "optimality_gap",
+    "stochastic",
 ]
