@@ -105,3 +105,14 @@ def test_fly_checks_its_inputs():
         st.fly(solution, params)
     with pytest.raises(ValueError, match="episodes"):
         st.fly(solution, dataclasses.replace(params, n_headings=60), episodes=0)
+
+
+def test_fly_policy_flies_any_feedback_the_way_the_environment_does():
+    params = EnvParams(field=fields.linear(0.0), **CORRIDOR, target_radius=0.1, dt=0.1,
+                       resolution=(16, 10), max_steps=30)
+    straight = st.fly_policy(lambda position: jnp.int32(0), params, episodes=3)
+    np.testing.assert_allclose(straight.arrival_time, 0.9, atol=1e-5)
+    backwards = st.fly_policy(lambda position: jnp.int32(30), params, episodes=2)
+    assert backwards.left.all() and np.isinf(backwards.arrival_time).all()
+    np.testing.assert_allclose(backwards.cost(exit_time=5.0), 0.3 + 5.0, atol=1e-5)
+    assert np.isinf(backwards.cost(exit_time=None)).all()

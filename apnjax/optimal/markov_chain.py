@@ -348,13 +348,31 @@ class Flights(NamedTuple):
 
 
 def fly(solution: StochasticSolution, params, episodes: int = 2000, key: int = 0) -> Flights:
-    """Flies the policy in the noisy environment ``params`` (Monte Carlo).
-
-    Every step the swimmer takes the heading of the node nearest to it and holds it for
-    ``params.dt`` with the environment's step, noise and arrival test.
+    """Flies the solution's policy in the noisy environment ``params`` (Monte Carlo): every
+    step the swimmer takes the heading of the node nearest to it (``node_actions``).
 
     Args:
         solution: a ``StochasticSolution`` with the environment's ``n_headings``.
+        params, episodes, key: as for ``fly_policy``.
+
+    Returns:
+        The ``Flights``.
+    """
+    if int(np.max(solution.actions)) >= params.n_headings:
+        raise ValueError("the solution's headings do not match params.n_headings")
+    return fly_policy(functools.partial(node_actions, solution), params, episodes, key)
+
+
+def fly_policy(policy, params, episodes: int = 2000, key: int = 0) -> Flights:
+    """Flies a feedback policy in the (noisy) environment ``params`` (Monte Carlo).
+
+    Every step the swimmer takes the action ``policy(position)`` and holds its heading for
+    ``params.dt`` with the environment's step, noise and arrival test, so that a learned
+    policy (an action per cell), the optimum under noise and a deterministic plan are all
+    judged by the same flights.
+
+    Args:
+        policy: a jittable function from a position (2,) to an action index.
         params: the ``apnjax.env.EnvParams`` (its diffusion coefficients, start, target).
         episodes: independent episodes (>= 1).
         key: integer seed.
@@ -365,17 +383,14 @@ def fly(solution: StochasticSolution, params, episodes: int = 2000, key: int = 0
     from apnjax import env as environment
 
     _checks.integer_at_least("episodes", episodes, 1)
-    if int(np.max(solution.actions)) >= params.n_headings:
-        raise ValueError("the solution's headings do not match params.n_headings")
 
     def episode(episode_key):
         _, state = environment.reset(episode_key, params)
 
         def one_step(carry, step_key):
             state, done, arrival, left = carry
-            action = node_actions(solution, state.position)
-            _, moved, _, terminated, truncated, info = environment.step(step_key, state, action,
-                                                                       params)
+            _, moved, _, terminated, truncated, info = environment.step(
+                step_key, state, policy(state.position), params)
             state = jax.tree.map(lambda new, old: jnp.where(done, old, new), moved, state)
             arrival = jnp.where(~done & info["arrived"], info["arrival_time"], arrival)
             left = left | (~done & terminated & ~info["arrived"])
@@ -390,5 +405,5 @@ def fly(solution: StochasticSolution, params, episodes: int = 2000, key: int = 0
     return Flights(*(np.asarray(a) for a in jax.jit(jax.vmap(episode))(keys)))
 
 
-__all__ = ["MIN_NODES_PER_RADIUS", "Flights", "StochasticSolution", "fly", "node_actions",
-           "rotational_effects", "stochastic"]
+__all__ = ["MIN_NODES_PER_RADIUS", "Flights", "StochasticSolution", "fly", "fly_policy",
+           "node_actions", "rotational_effects", "stochastic"]
