@@ -114,15 +114,15 @@ def paper(env, **changes) -> TrainConfig:
             (Table B.1), ``training_episodes / episodes_per_update`` updates.
         **changes: any field of ``TrainConfig`` or of the algorithm (see ``replace``).
     """
-    algorithm_changes = {k: changes.pop(k) for k in _leaf_and_static(EpisodicA2C)
-                         if k in changes}
-    cfg = TrainConfig(env=_env(env), algorithm=EpisodicA2C(**algorithm_changes))
-    if isinstance(env, Preset) and "n_updates" not in changes:
+    length = {name: changes.pop(name) for name in ("n_updates", "curve_every")
+              if name in changes}
+    cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C()), **changes)
+    if isinstance(env, Preset) and "n_updates" not in length:
+        # Table B.1 counts episodes: the updates follow from the episodes per update.
         n_updates = max(1, round(env.training_episodes / cfg.algorithm.episodes_per_update))
-        changes = {"n_updates": n_updates,
-                   "curve_every": changes.pop("curve_every", _divisor_near(n_updates, 100)),
-                   **changes}
-    return replace(cfg, **changes)
+        length = {"n_updates": n_updates, "curve_every": _divisor_near(n_updates, 100),
+                  **length}
+    return replace(cfg, **length)
 
 
 def fast(env, **changes) -> TrainConfig:

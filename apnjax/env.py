@@ -441,10 +441,10 @@ class Trajectory(NamedTuple):
 
 
 def _episode(key: Array, params: EnvParams, choose, inputs, limit) -> Trajectory:
-    """The masked episode scan shared by ``rollout`` and ``replay``.
+    """The masked episode scan shared by ``rollout``, ``replay`` and ``fly_feedback``.
 
-    ``choose(policy_key, obs, input)`` gives each step's action; steps after the end, or
-    beyond ``limit``, are held and recorded as dead.
+    ``choose(policy_key, obs, state, input)`` gives each step's action; steps after the end,
+    or beyond ``limit``, are held and recorded as dead.
     """
     obs, state = reset(key, params)
 
@@ -452,7 +452,7 @@ def _episode(key: Array, params: EnvParams, choose, inputs, limit) -> Trajectory
         obs, state, done, arrived, left = carry
         step_key, given, index = scanned
         policy_key, env_key = jax.random.split(step_key)
-        action = choose(policy_key, obs, given)
+        action = choose(policy_key, obs, state, given)
         next_obs, next_state, reward, terminated, _, info = step(env_key, state, action, params)
         live = ~done & (index < limit)
         state = jax.tree.map(lambda new, old: jnp.where(live, new, old), next_state, state)
@@ -497,8 +497,28 @@ def rollout(key: Array, params: EnvParams, policy) -> Trajectory:
     Returns:
         A ``Trajectory``.
     """
-    def choose(policy_key, obs, _):
+    def choose(policy_key, obs, _, __):
         return policy(policy_key, obs)
+
+    no_inputs = jnp.zeros(params.max_steps, jnp.int32)
+    return _episode(key, params, choose, no_inputs, params.max_steps)
+
+
+def fly_feedback(key: Array, params: EnvParams, policy) -> Trajectory:
+    """Runs one episode with ``policy(position) -> action``: feedback on the true position
+    (an optimum's or a planner's policy on its own grid), where ``rollout``'s policy sees
+    only the observed cell.
+
+    Args:
+        key: PRNG key of the episode (its noise).
+        params: the environment.
+        policy: pure function of the position (2,) returning an integer action.
+
+    Returns:
+        A ``Trajectory``.
+    """
+    def choose(_, __, state, ___):
+        return policy(state.position)
 
     no_inputs = jnp.zeros(params.max_steps, jnp.int32)
     return _episode(key, params, choose, no_inputs, params.max_steps)
@@ -527,7 +547,7 @@ def replay(params: EnvParams, actions: Array, length=None, key: Array | None = N
     actions = jnp.pad(actions, (0, params.max_steps - actions.shape[0]))
     limit = params.max_steps if length is None else length
     key = jax.random.key(0) if key is None else key
-    return _episode(key, params, lambda _, __, given: given, actions, limit)
+    return _episode(key, params, lambda _, __, ___, given: given, actions, limit)
 
 
 class IntegrationError(NamedTuple):

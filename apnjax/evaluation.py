@@ -117,14 +117,16 @@ def refly(trajectories: Trajectory, env_params, refinement: int = 16) -> Traject
 
 
 @functools.partial(jax.jit, static_argnames=("batch_ndim", "episodes"))
-def _noisy_arrival_times(params, cfg: TrainConfig, batch_ndim: int, episodes: int) -> Array:
-    """(batch..., episodes) arrival times (inf: not arrived) of the greedy policy."""
+def noisy_greedy_flights(params, cfg: TrainConfig, batch_ndim: int, episodes: int):
+    """``episodes`` noisy episodes of the greedy policy of every parameter set: a
+    ``Trajectory`` batch of shape (batch..., episodes) (``batch_ndim`` leading axes of
+    ``params``, e.g. seeds)."""
     actor = cell_batch.networks_for(cfg).actor
     keys = jax.random.split(jax.random.key(1), episodes)
 
     def one(variables):
         def episode(key):
-            return networks.greedy_rollout(actor, variables, cfg.env, key).arrival_time
+            return networks.greedy_rollout(actor, variables, cfg.env, key)
 
         return jax.vmap(episode)(keys)
 
@@ -193,14 +195,14 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
         raise ValueError("evaluate needs config= when given bare parameters")
     else:
         params, cfg = result_or_params, as_config(config)
-    trajectories = _greedy(params, cfg, batch_ndim=networks.table(params).ndim - 2)
+    batch_ndim = networks.table(params).ndim - 2
+    trajectories = _greedy(params, cfg, batch_ndim=batch_ndim)
     reflown = refly(trajectories, cfg.env, refinement)
     gap, mean_distance, max_distance = _compare(reflown, reference)
-    batch_ndim = networks.table(params).ndim - 2
     if cfg.env.stochastic:
         _checks.integer_at_least("episodes", episodes, 2)
-        mean, error, fraction = _monte_carlo(np.asarray(
-            _noisy_arrival_times(params, cfg, batch_ndim=batch_ndim, episodes=episodes)))
+        flights = noisy_greedy_flights(params, cfg, batch_ndim=batch_ndim, episodes=episodes)
+        mean, error, fraction = _monte_carlo(np.asarray(flights.arrival_time))
     else:
         mean = np.asarray(reflown.arrival_time, dtype=float)
         error = np.zeros_like(mean)

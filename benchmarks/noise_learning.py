@@ -3,10 +3,11 @@ next to the optimum under noise and the deterministic optimum's policy flown wit
 
 For each rotational diffusion D_r (translational D_t fixed): train the fast recipe (PPO) on
 the noisy environment; fly every seed's greedy policy (the argmax action of its cell) in the
-noisy environment; solve ``optimal.stochastic`` for the same noise and fly its policy; fly
-the deterministic optimum's policy (D = 0 on the same grid). All three are judged by the same
-flights and the same count: arrival time, or the time until leaving the domain plus the
-exit cost (20, the preset's boundary penalty in time).
+noisy environment (``evaluation.noisy_greedy_flights``, all seeds in one program); solve
+``optimal.stochastic`` for the same noise and fly its policy; fly the deterministic optimum's
+policy (D = 0 on the same grid). All three are judged by the same flights and the same
+count: arrival time, or the time until leaving the domain plus the exit cost (20, the
+preset's boundary penalty in time).
 
     python benchmarks/noise_learning.py --d-r 0.3            # one noise level, ~20 minutes
     python benchmarks/noise_learning.py --d-r 0.03 0.3 1     # the figure's three points
@@ -18,23 +19,12 @@ import argparse
 import dataclasses
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import apnjax
 from apnjax import config
-from apnjax.agents import cell_batch
-from apnjax.env import cell_index
+from apnjax.evaluation import noisy_greedy_flights
 from apnjax.optimal import markov_chain
-
-
-def greedy_policy(result, seed: int):
-    """The seed's greedy action as a function of the position (its cell's argmax)."""
-    actor = cell_batch.networks_for(result.config).actor
-    params = jax.tree.map(lambda leaf: leaf[seed], result.params)
-    env = result.config.env
-    return lambda position: jnp.argmax(actor.apply(params, cell_index(position, env)))
 
 
 def _summary(costs: np.ndarray) -> str:
@@ -67,9 +57,10 @@ def main() -> None:
         result = apnjax.train(config.fast(noisy, n_updates=args.updates), seeds=args.seeds,
                               progress=False)
         train_seconds = time.perf_counter() - started
-        learned = np.array([markov_chain.fly_policy(greedy_policy(result, seed), noisy,
-                                                    args.episodes, key=seed).cost(exit_time)
-                            .mean() for seed in range(args.seeds)])
+        # Every seed's greedy policy flown in one vmapped program: (seeds, episodes).
+        flights = markov_chain.Flights.of(noisy_greedy_flights(
+            result.params, result.config, batch_ndim=1, episodes=args.episodes))
+        learned = flights.cost(exit_time).mean(axis=1)
         best = markov_chain.stochastic(base.field, base.domain, base.start, base.target,
                                        translational_diffusion=args.d_t,
                                        rotational_diffusion=d_r, **solve)

@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 
 from apnjax import _checks
 from apnjax._pytree import pytree_dataclass, static
+from apnjax.agents import rollouts
 
 ROW_UPDATES = ("dense", "lazy")
 
@@ -110,6 +111,20 @@ class VectorisedHyperparameters(Hyperparameters):
         _checks.in_range("gae_lambda", self.gae_lambda, 0.0, 1.0)
         for name in ("n_envs", "n_steps"):
             _checks.integer_at_least(name, getattr(self, name), 1)
+
+    def new_pool(self, key, cfg):
+        """The ``n_envs`` episodes that run on from one update to the next."""
+        return rollouts.new_pool(key, cfg)
+
+    def collect(self, key, pool, nets, actor_params, critic_params, cfg, axes):
+        """``n_envs`` x ``n_steps`` steps and their GAE targets (``rollouts``), with the
+        rollout's log-probabilities where the loss takes a ratio (PPO).
+
+        Returns:
+            (``cell_batch.CellBatch``, the pool after the last step, ``UpdateStats``).
+        """
+        return rollouts.collect_step_batch(key, pool, nets, actor_params, critic_params, cfg,
+                                           axes, keep_log_probs=self.ratio_clip is not None)
 
 
 __all__ = ["ROW_UPDATES", "Hyperparameters", "VectorisedHyperparameters"]

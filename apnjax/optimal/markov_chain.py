@@ -327,7 +327,7 @@ def node_actions(solution: StochasticSolution, positions: jax.Array) -> jax.Arra
 
 
 class Flights(NamedTuple):
-    """Monte-Carlo episodes of a policy in the noisy environment (see ``fly``).
+    """Monte-Carlo episodes of a policy in the noisy environment (see ``fly_policy``).
 
     Attributes:
         arrival_time: (episodes,) when each arrived (inf if it did not).
@@ -338,6 +338,12 @@ class Flights(NamedTuple):
     arrival_time: np.ndarray
     left: np.ndarray
     end_time: np.ndarray
+
+    @classmethod
+    def of(cls, trajectories) -> Flights:
+        """The flights of a batch of ``apnjax.env.Trajectory``."""
+        return cls(np.asarray(trajectories.arrival_time), np.asarray(trajectories.left_domain),
+                   np.asarray(trajectories.time))
 
     def cost(self, exit_time: float | None) -> np.ndarray:
         """Each episode's cost as ``stochastic`` counts it: its arrival time, or the time
@@ -364,12 +370,9 @@ def fly(solution: StochasticSolution, params, episodes: int = 2000, key: int = 0
 
 
 def fly_policy(policy, params, episodes: int = 2000, key: int = 0) -> Flights:
-    """Flies a feedback policy in the (noisy) environment ``params`` (Monte Carlo).
-
-    Every step the swimmer takes the action ``policy(position)`` and holds its heading for
-    ``params.dt`` with the environment's step, noise and arrival test, so that a learned
-    policy (an action per cell), the optimum under noise and a deterministic plan are all
-    judged by the same flights.
+    """Flies a feedback policy ``episodes`` times in the (noisy) environment ``params``:
+    ``apnjax.env.fly_feedback`` vmapped over the episodes' keys (the environment's step,
+    noise and arrival test, the heading held for ``params.dt``).
 
     Args:
         policy: a jittable function from a position (2,) to an action index.
@@ -383,26 +386,9 @@ def fly_policy(policy, params, episodes: int = 2000, key: int = 0) -> Flights:
     from apnjax import env as environment
 
     _checks.integer_at_least("episodes", episodes, 1)
-
-    def episode(episode_key):
-        _, state = environment.reset(episode_key, params)
-
-        def one_step(carry, step_key):
-            state, done, arrival, left = carry
-            _, moved, _, terminated, truncated, info = environment.step(
-                step_key, state, policy(state.position), params)
-            state = jax.tree.map(lambda new, old: jnp.where(done, old, new), moved, state)
-            arrival = jnp.where(~done & info["arrived"], info["arrival_time"], arrival)
-            left = left | (~done & terminated & ~info["arrived"])
-            return (state, done | terminated | truncated, arrival, left), None
-
-        carry = (state, jnp.bool_(False), jnp.float32(jnp.inf), jnp.bool_(False))
-        (state, _, arrival, left), _ = jax.lax.scan(
-            one_step, carry, jax.random.split(episode_key, params.max_steps))
-        return arrival, left, state.time
-
     keys = jax.random.split(jax.random.key(key), episodes)
-    return Flights(*(np.asarray(a) for a in jax.jit(jax.vmap(episode))(keys)))
+    flown = jax.jit(jax.vmap(lambda k: environment.fly_feedback(k, params, policy)))(keys)
+    return Flights.of(flown)
 
 
 __all__ = ["MIN_NODES_PER_RADIUS", "Flights", "StochasticSolution", "fly", "fly_policy",
