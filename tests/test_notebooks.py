@@ -12,7 +12,7 @@ pytest.importorskip("ipykernel")
 from apnjax import optimal, preset  # noqa: E402
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
-NAMES = ("discretisation_convergence", "k_sweep", "quickstart")
+NAMES = ("discretisation_convergence", "k_sweep", "noise", "quickstart")
 
 
 def _read(name):
@@ -38,7 +38,7 @@ def _images(notebook):
                if cell.cell_type == "code" for output in cell.outputs)
 
 
-def test_the_three_notebooks_are_there_without_outputs():
+def test_the_notebooks_are_there_without_outputs():
     assert sorted(p.stem for p in NOTEBOOKS.glob("*.ipynb")) == sorted(NAMES)
     for name in NAMES:
         notebook = _read(name)
@@ -59,7 +59,15 @@ def test_quickstart_runs_and_reports_the_exact_optimum(tmp_path, monkeypatch):
     assert _images(notebook) == 4  # paths, learning curves, policy map, Fig. 3a
 
 
-# In the slow suite (pytest -m slow): the default suite runs the quickstart notebook
+def test_noise_runs_a_row_per_noise_strength_and_draws_the_figure(tmp_path, monkeypatch):
+    notebook = _run("noise", tmp_path, monkeypatch)
+    rows = re.findall(r"^\| 0\.01 \| (\S+) \|", _text(notebook), flags=re.M)
+    assert [float(d_r) for d_r in rows] == [0.0, 0.3]  # tiny: two strengths
+    assert "deterministic optimum on the grid: 0.9" in _text(notebook)
+    assert _images(notebook) == 1
+
+
+# In the slow suite (pytest -m slow): the default suite runs the quickstart and noise notebooks
 @pytest.mark.slow
 def test_k_sweep_runs_one_row_and_one_path_panel_per_strength(tmp_path, monkeypatch):
     notebook = _run("k_sweep", tmp_path, monkeypatch)

@@ -45,7 +45,7 @@ LAYERS = (
     ("apnjax.config",),
     ("apnjax.training", "apnjax.storage"),
     ("apnjax.evaluation", "apnjax.refinement", "apnjax.optimal", "apnjax.baselines"),
-    ("apnjax.analysis", "apnjax.plot", "apnjax.curve_log"),
+    ("apnjax.analysis", "apnjax.plot", "apnjax.curve_log", "apnjax.noise_comparison"),
     ("apnjax.figures", "apnjax.reproduce"),
     ("apnjax.cli", "apnjax.__main__"),
 )

@@ -1,0 +1,60 @@
+"""The learned-vs-optimum-vs-plan comparison under noise (issue 14, section 3)."""
+
+import matplotlib
+import numpy as np
+import pytest
+
+from apnjax import fields, noise_comparison
+from apnjax.env import EnvParams
+
+matplotlib.use("Agg")
+
+# A flowless corridor: the target straight ahead, small enough to solve in seconds.
+CORRIDOR = EnvParams(field=fields.linear(0.0), domain=(0.0, 1.6, 0.0, 1.0), start=(0.3, 0.5),
+                     target=(1.3, 0.5), target_radius=0.1, dt=0.1, resolution=(16, 10),
+                     max_steps=40)
+TINY = dict(seeds=2, n_updates=2, grid=(49, 31), episodes=16)
+
+
+@pytest.fixture(scope="module")
+def without_noise():
+    return noise_comparison.compare_under_noise(CORRIDOR, 0.0, 0.0, **TINY)
+
+
+def test_without_noise_the_optimum_and_the_plan_are_one_policy(without_noise):
+    row = without_noise
+    # D = 0: both solves are the same chain, and every flight is the same deterministic one.
+    assert row.optimum == row.plan
+    assert row.optimum_error == 0.0 and row.plan_error == 0.0
+    np.testing.assert_array_equal(row.learned_error, 0.0)
+    assert row.learned.shape == (2,)
+    assert row.optimum == pytest.approx(0.9, abs=0.02)  # distance minus radius at v0 = 1
+    assert row.optimum_chain == pytest.approx(0.9, abs=1e-3)
+    # Nothing flies faster than the optimum; an exit costs the boundary penalty in time.
+    assert np.all(row.learned >= row.optimum - 1e-6)
+    assert noise_comparison.exit_cost(CORRIDOR) == pytest.approx(
+        CORRIDOR.boundary_penalty_multiplier * 40 * 0.1)
+
+
+def test_the_table_and_the_figure_show_every_row(without_noise):
+    rows = [without_noise, without_noise._replace(rotational_diffusion=0.3)]
+    text = noise_comparison.table(rows)
+    assert len(text.splitlines()) == 2 + len(rows)
+    figure = noise_comparison.figure(rows)
+    ax = figure.axes[0]
+    assert len(ax.get_lines()) >= 3
+    assert ax.get_xlabel() == "rotational diffusion $D_r$"
+
+
+@pytest.mark.parametrize(("d_t", "d_r", "match"), [
+    (-0.1, 0.0, "translational_diffusion"),
+    (0.0, float("nan"), "rotational_diffusion"),
+])
+def test_bad_noise_is_refused_before_training(d_t, d_r, match):
+    with pytest.raises(ValueError, match=match):
+        noise_comparison.compare_under_noise(CORRIDOR, d_t, d_r, **TINY)
+
+
+def test_an_empty_figure_is_refused():
+    with pytest.raises(ValueError, match="rows"):
+        noise_comparison.figure([])
