@@ -11,6 +11,9 @@ same shape.
 Constructors:
     linear(k): the linear flow f = (k x, 0).
     shear(k): the shear (Poiseuille) flow f = (k (1 - y^2), 0).
+    taylor_green(speed, cell): the Taylor-Green vortex array.
+    lamb_oseen(circulation, core_radius, center): a Lamb-Oseen vortex.
+    cylinder(speed, radius, center): potential flow past a cylinder.
     grf(alpha, k, seed): the force -k grad U of a Gaussian random potential U.
     from_grid(fx, fy, x, y): a field sampled on a regular grid (PIV or CFD data).
     from_potential(U, x, y): the force -k grad U of a potential sampled on a regular grid.
@@ -97,6 +100,79 @@ class ShearFlow(Field):
     def __call__(self, r: Array) -> Array:
         r = jnp.asarray(r)
         return _components(self.k * (1.0 - r[..., 1] ** 2), jnp.zeros_like(r[..., 0]))
+
+
+@pytree_dataclass
+class TaylorGreenFlow(Field):
+    """The Taylor-Green vortex array u = U sin(pi x / L) cos(pi y / L),
+    v = -U cos(pi x / L) sin(pi y / L): counter-rotating vortices in square cells of side L.
+
+    Attributes:
+        speed: U, the largest speed (in units of v0).
+        cell: L, the side of one vortex cell.
+    """
+
+    speed: Any
+    cell: Any
+
+    def __call__(self, r: Array) -> Array:
+        r = jnp.asarray(r)
+        phase_x, phase_y = jnp.pi * r[..., 0] / self.cell, jnp.pi * r[..., 1] / self.cell
+        return _components(self.speed * jnp.sin(phase_x) * jnp.cos(phase_y),
+                           -self.speed * jnp.cos(phase_x) * jnp.sin(phase_y))
+
+
+@pytree_dataclass
+class LambOseenVortex(Field):
+    """A Lamb-Oseen vortex: azimuthal speed Gamma / (2 pi r) (1 - exp(-r^2 / a^2)) about a
+    centre, counter-clockwise for Gamma > 0; a rigid rotation in the core, a point vortex
+    far from it.
+
+    Attributes:
+        circulation: Gamma.
+        core_radius: a, the core's radius (> 0).
+        center: (2,) the vortex's centre.
+    """
+
+    circulation: Any
+    core_radius: Any
+    center: Any
+
+    def __call__(self, r: Array) -> Array:
+        offset = jnp.asarray(r) - jnp.asarray(self.center)
+        squared = jnp.sum(offset**2, axis=-1)
+        # Gamma (1 - e^{-s}) / (2 pi s) with s = rho^2 / a^2, written to stay finite at rho = 0.
+        scaled = squared / self.core_radius**2
+        factor = jnp.where(scaled > 1e-6, -jnp.expm1(-scaled) / jnp.maximum(scaled, 1e-6),
+                           1.0 - scaled / 2)
+        swirl = self.circulation / (2 * jnp.pi * self.core_radius**2) * factor
+        return _components(-swirl * offset[..., 1], swirl * offset[..., 0])
+
+
+@pytree_dataclass
+class CylinderFlow(Field):
+    """Potential flow past a cylinder, uniform speed U along +x far away:
+    u - i v = U (1 - a^2 / z^2) with z = (x - x_c) + i (y - y_c). Inside the cylinder the
+    formula continues (a mirror flow); keep paths outside, e.g. with the domain.
+
+    Attributes:
+        speed: U, the far-field speed along +x.
+        radius: a, the cylinder's radius (> 0).
+        center: (2,) the cylinder's centre.
+    """
+
+    speed: Any
+    radius: Any
+    center: Any
+
+    def __call__(self, r: Array) -> Array:
+        offset = jnp.asarray(r) - jnp.asarray(self.center)
+        x, y = offset[..., 0], offset[..., 1]
+        squared = jnp.maximum(x**2 + y**2, 1e-30)
+        # Re(a^2 / z^2) = a^2 (x^2 - y^2) / |z|^4, Im(a^2 / z^2) = -2 a^2 x y / |z|^4.
+        ratio = self.radius**2 / squared**2
+        return _components(self.speed * (1.0 - ratio * (x**2 - y**2)),
+                           -self.speed * ratio * 2.0 * x * y)
 
 
 @pytree_dataclass
@@ -234,6 +310,63 @@ def shear(k: float) -> ShearFlow:
     """
     _checks.finite("k", k)
     return ShearFlow(k=k)
+
+
+def taylor_green(speed: float, cell: float = 1.0) -> TaylorGreenFlow:
+    """The Taylor-Green vortex array (the classic of flow-navigation benchmarks).
+
+    Args:
+        speed: U, the largest flow speed (in units of v0; any real number).
+        cell: L, the side of one vortex cell (> 0).
+
+    Returns:
+        A ``TaylorGreenFlow``.
+    """
+    _checks.finite("speed", speed)
+    _checks.positive("cell", cell)
+    return TaylorGreenFlow(speed=speed, cell=cell)
+
+
+def lamb_oseen(circulation: float, core_radius: float, center=(0.0, 0.0)) -> LambOseenVortex:
+    """A Lamb-Oseen vortex (a viscous vortex: finite speed in its core).
+
+    Args:
+        circulation: Gamma (> 0 counter-clockwise; any real number).
+        core_radius: a, the core's radius (> 0); the largest speed, about 0.10 Gamma / a,
+            is reached at about 1.12 a.
+        center: (x, y) of the vortex.
+
+    Returns:
+        A ``LambOseenVortex``.
+    """
+    _checks.finite("circulation", circulation)
+    _checks.positive("core_radius", core_radius)
+    return LambOseenVortex(circulation=circulation, core_radius=core_radius,
+                           center=_point("center", center))
+
+
+def cylinder(speed: float, radius: float, center=(0.0, 0.0)) -> CylinderFlow:
+    """Potential flow past a cylinder, uniform along +x far from it.
+
+    Args:
+        speed: U, the far-field speed (any real number; negative: towards -x).
+        radius: a, the cylinder's radius (> 0); the speed reaches 2 |U| at its poles.
+        center: (x, y) of the cylinder.
+
+    Returns:
+        A ``CylinderFlow``.
+    """
+    _checks.finite("speed", speed)
+    _checks.positive("radius", radius)
+    return CylinderFlow(speed=speed, radius=radius, center=_point("center", center))
+
+
+def _point(name: str, value) -> tuple[float, float]:
+    point = np.asarray(value, dtype=np.float64)
+    if point.shape != (2,):
+        raise ValueError(f"{name} must be a point (x, y), got {value!r}")
+    _checks.finite(name, point)
+    return float(point[0]), float(point[1])
 
 
 def _node_axes(x, y) -> tuple[np.ndarray, np.ndarray]:

@@ -25,7 +25,8 @@ class _Beta:
 
 
 def _analytic_and_grid_fields():
-    return [fields.linear(1.0), fields.shear(-0.5), fields.grf(3.0, 1.0, seed=0, n=16)]
+    return [fields.linear(1.0), fields.shear(-0.5), fields.grf(3.0, 1.0, seed=0, n=16),
+            fields.taylor_green(1.0), fields.lamb_oseen(1.0, 0.2), fields.cylinder(1.0, 0.5)]
 
 
 def test_classes_with_the_same_fields_have_different_tree_structures():
