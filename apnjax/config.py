@@ -111,11 +111,18 @@ def paper(env, **changes) -> TrainConfig:
 
     Args:
         env: an ``EnvParams``, or a ``Preset``: then the run is the paper's training length
-            (Table B.1), ``training_episodes / episodes_per_update`` updates.
+            (Table B.1), ``training_episodes / episodes_per_update`` updates, and running out
+            of steps costs what leaving the domain does (inferred, measured: see below).
         **changes: any field of ``TrainConfig`` or of the algorithm (see ``replace``).
     """
     length = {name: changes.pop(name) for name in ("n_updates", "curve_every")
               if name in changes}
+    if isinstance(env, Preset):
+        # Inferred, measured (BENCHMARKS.md, issue 11): the SI does not say what a time-out
+        # costs. At the paper's rates and length on linear-I (4 seeds, 260k episodes, lazy
+        # rows) a time-out charged like leaving learns (4/4 greedy paths arrive, +12%);
+        # free, the discounted policy loiters to the time-out (0/2 arrive).
+        changes.setdefault("timeout_penalty_multiplier", env.env.boundary_penalty_multiplier)
     cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C()), **changes)
     if isinstance(env, Preset) and "n_updates" not in length:
         # Table B.1 counts episodes: the updates follow from the episodes per update.

@@ -424,6 +424,11 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert paper_cfg.n_updates % paper_cfg.curve_every == 0
     # The paper's length is counted in episodes: fewer per update, more updates.
     assert config.paper(preset("linear-I"), episodes_per_update=5).n_updates == 52_000
+    # A preset's time-out costs what leaving does (inferred, measured); an env is as given.
+    assert paper_cfg.env.timeout_penalty == paper_cfg.env.boundary_penalty
+    assert config.paper(preset("linear-I"), timeout_penalty_multiplier=0.0).env.timeout_penalty == 0
+    assert config.paper(preset("linear-I").env).env.timeout_penalty_multiplier == 0.0
+    assert config.fast(preset("linear-I")).env == preset("linear-I").env
     fast_cfg = config.fast(preset("linear-I"))
     assert isinstance(fast_cfg.algorithm, agents.PPO) and fast_cfg.algorithm.row_updates == "lazy"
     assert config.recipe("fast", preset("linear-I")) == fast_cfg
