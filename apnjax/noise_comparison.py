@@ -103,8 +103,6 @@ def compare_under_noise(
     _checks.integer_at_least("seeds", seeds, 1)
     _checks.integer_at_least("n_updates", n_updates, 1)
     _checks.integer_at_least("episodes", episodes, 2)
-    deterministic = dataclasses.replace(env, translational_diffusion=0.0,
-                                        rotational_diffusion=0.0)
     # substeps=None re-chooses the automatic substeps, which are at least NOISY_SUBSTEPS
     # when the step is noisy.
     noisy = dataclasses.replace(env, translational_diffusion=translational_diffusion,
@@ -113,8 +111,7 @@ def compare_under_noise(
     solve = dict(radius=env.target_radius, grid=grid, exit_time=exit_time,
                  decision_interval=env.dt, n_headings=env.n_headings, v0=env.v0)
     if plan is None:
-        plan = markov_chain.stochastic(deterministic.field, env.domain, env.start, env.target,
-                                       **solve)
+        plan = markov_chain.stochastic(env.field, env.domain, env.start, env.target, **solve)
 
     started = time.perf_counter()
     recipe = config.fast(noisy)
