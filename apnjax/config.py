@@ -120,8 +120,9 @@ def paper(env, **changes) -> TrainConfig:
     if isinstance(env, Preset):
         # Inferred, measured (BENCHMARKS.md, issue 11): the SI does not say what a time-out
         # costs. At the paper's rates and length on linear-I (4 seeds, 260k episodes, lazy
-        # rows) a time-out charged like leaving learns (4/4 greedy paths arrive, +12%);
-        # free, the discounted policy loiters to the time-out (0/2 arrive).
+        # rows) a time-out charged like leaving learns (4/4 greedy paths arrive, +12%; on
+        # shear-II, 170k episodes, 4/4 at +1.2%); free, the discounted policy loiters to the
+        # time-out (0/2 arrive).
         changes.setdefault("timeout_penalty_multiplier", env.env.boundary_penalty_multiplier)
     cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C()), **changes)
     if isinstance(env, Preset) and "n_updates" not in length:
