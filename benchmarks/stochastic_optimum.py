@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 import apnjax
+from apnjax import noise_comparison
 from apnjax.optimal import markov_chain as st
 
 
@@ -31,7 +32,7 @@ def main() -> None:
     args = parser.parse_args()
 
     env = apnjax.preset("linear-I").env
-    exit_time = float(env.boundary_penalty_multiplier * env.max_steps * env.dt)
+    exit_time = noise_comparison.exit_cost(env)
     exact = apnjax.optimal.exact(env.field, env.start, env.target, v0=env.v0,
                                  radius=env.target_radius).time
     print(f"linear-I: exact T* = {exact:.4f}; exit cost {exit_time:g}; "
