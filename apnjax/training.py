@@ -147,9 +147,9 @@ def _init(key: Array, cfg: TrainConfig) -> RunnerState:
 def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
     nets = cell_batch.networks_for(cfg)
     key, rollout_key = jax.random.split(runner.key)
-    batch, pool, stats = cfg.algorithm.collect(rollout_key, runner.pool, nets,
-                                               runner.actor.params, runner.critic.params, cfg,
-                                               axes)
+    batch, pool, stats = cfg.algorithm.collect(
+        rollout_key, runner.pool, nets, *optimiser.current_pair(runner.actor, runner.critic, cfg),
+        cfg, axes)
     actor, critic = runner.actor, runner.critic
     for _ in range(cfg.algorithm.epochs):
         actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, axes)
@@ -166,7 +166,12 @@ def _greedy(runner: RunnerState, cfg: TrainConfig) -> environment.Trajectory:
 
 def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):
     """``n_updates`` updates, then one curve point and the greedy trajectory."""
+    runner = runner._replace(actor=optimiser.refresh(runner.actor, cfg),
+                             critic=optimiser.refresh(runner.critic, cfg))
     runner, stats = lax.scan(lambda r, _: _update(r, cfg, axes), runner, None, length=n_updates)
+    # Deferred rows are caught up here, so that what a chunk returns holds dense Adam's rows.
+    actor, critic = optimiser.settle_pair(runner.actor, runner.critic, cfg)
+    runner = runner._replace(actor=actor, critic=critic)
     total = jax.tree.map(jnp.sum, stats)
     greedy = _greedy(runner, cfg)
     episodes = jnp.maximum(total.episodes, 1)

@@ -1,9 +1,11 @@
 """Where a paper-mode update's time goes: the whole update, the update without its optimiser
-step, and the optimiser step alone (dense Adam, lazy rows, lazy rows with a 256-unit critic).
+step, and the optimiser step alone (dense Adam, deferred rows, lazy rows, lazy rows with a
+256-unit critic).
 
 Chunks of updates run jitted and donated as in ``apnjax.train`` (20 seeds, linear-I, the
 paper's networks, early training). Prints ms per update and, for the optimiser step, the
-bytes XLA's cost analysis counts.
+bytes XLA's cost analysis counts. A whole update's figure includes the settling of deferred
+rows at the end of the chunk (once per ``--updates``; ``train``'s chunks are longer).
 
     python benchmarks/paper_profile.py [--seeds 20] [--updates 20]
 """
@@ -92,9 +94,11 @@ def main() -> None:
     print(f"| whole update, dense | {whole_update(args.seeds, args.updates):.0f} | |")
     print(f"| whole update without the optimiser step | "
           f"{whole_update(args.seeds, args.updates, skip_optimiser=True):.0f} | |")
-    print(f"| whole update, lazy rows | "
-          f"{whole_update(args.seeds, args.updates, row_updates='lazy'):.0f} | |")
-    for label, changes in (("dense", {}), ("lazy rows", dict(row_updates="lazy")),
+    for rows in ("deferred", "lazy"):
+        print(f"| whole update, {rows} rows | "
+              f"{whole_update(args.seeds, args.updates, row_updates=rows):.0f} | |")
+    for label, changes in (("dense", {}), ("deferred rows", dict(row_updates="deferred")),
+                           ("lazy rows", dict(row_updates="lazy")),
                            ("lazy rows, 256-unit critic",
                             dict(row_updates="lazy", critic_hidden=256))):
         ms, moved = optimiser_step(args.seeds, args.updates, **changes)

@@ -22,8 +22,9 @@ wall-clock (shared by every choice in it; compilation included).
     python benchmarks/paper_screen.py --stage departures --presets linear-I \
         --base-max-steps 500 --base-discount 0.99 --base-timeout 1
 
-Cell tables use lazy row Adam (``row_updates="lazy"``) for speed; dense Adam (as PyTorch)
-is about 3x slower per update.
+Cell tables use row Adam for speed (``--row-updates``: ``lazy`` by default, the screen's
+setting; ``deferred`` is dense Adam as PyTorch runs it, at the cost of the visited rows;
+``dense`` computes that over the whole table, about 3x slower per update).
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ def _sweep(cfg, seeds: int, key: int, **values):
 
 def _base(preset, max_steps: int, updates: int, curve_every: int, **changes):
     env = dataclasses.replace(preset.env, max_steps=max_steps)
-    return config.paper(env, n_updates=updates, curve_every=curve_every, row_updates="lazy",
+    return config.paper(env, n_updates=updates, curve_every=curve_every,
                         **changes)
 
 
@@ -93,6 +94,7 @@ def faithful(preset, reference, args) -> list[dict]:
     pairs = [(t, d) for t in args.timeouts for d in args.discounts]
     for max_steps in args.max_steps or [preset.env.max_steps]:
         cfg = _base(preset, max_steps, args.updates, args.curve_every,
+                    row_updates=args.row_updates,
                     actor_lr=1e-4 * args.faithful_lr_factor,
                     critic_lr=2e-4 * args.faithful_lr_factor)
         results, seconds = _sweep(cfg, args.seeds, args.key,
@@ -124,7 +126,8 @@ def departures(preset, reference, args) -> list[dict]:
     defaults = dict(exploring_starts=0.0, entropy_coef=0.0, actor_lr=1e-4, critic_lr=2e-4,
                     **base)
     values = {n: [change.get(n, defaults[n]) for _, change in choices] for n in names}
-    cfg = _base(preset, max_steps, args.updates, args.curve_every)
+    cfg = _base(preset, max_steps, args.updates, args.curve_every,
+                row_updates=args.row_updates)
     results, seconds = _sweep(cfg, args.seeds, args.key, **values)
     prefix = (f"max_steps {max_steps}, time-out x{args.base_timeout:g}, "
               f"discount {args.base_discount:g}: ")
@@ -174,6 +177,7 @@ def main() -> None:
                         help="departures stage: the larger learning rates' factor")
     parser.add_argument("--faithful-lr-factor", type=float, default=1.0,
                         help="faithful stage: scale both learning rates (1: the paper's)")
+    parser.add_argument("--row-updates", choices=("lazy", "deferred", "dense"), default="lazy")
     parser.add_argument("--json", default=None, help="also write the rows to this file")
     args = parser.parse_args()
 

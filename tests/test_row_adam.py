@@ -1,11 +1,19 @@
-"""agents.row_adam: Adam on the visited rows of a table equals optax's Adam on those rows."""
+"""agents.row_adam: Adam on the visited rows of a table equals optax's Adam on those rows, and
+the deferred rows catch up exactly the steps dense Adam takes without them."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pytest
 
-from apnjax.agents.row_adam import RowAdamState, scale_by_row_adam
+from apnjax.agents.row_adam import (
+    RowAdamState,
+    adam_step,
+    caught_up,
+    future_rates,
+    scale_by_row_adam,
+)
 
 
 def _grads(step, shape=(6, 4)):
@@ -46,3 +54,49 @@ def test_it_chains_like_any_optax_transformation():
     state = chained.init(jnp.zeros((3, 2)))
     updates, _ = chained.update(jnp.ones((3, 2)), state, rows=jnp.arange(3), count=0)
     np.testing.assert_allclose(updates, -0.1, rtol=1e-5)
+
+
+def _dense_zero_gradient_steps(rows, mu, nu, first, last, schedule):
+    """NumPy: dense Adam (optax's arithmetic) from step ``first`` to ``last`` with g = 0."""
+    rows, mu, nu = (np.asarray(x, np.float64) for x in (rows, mu, nu))
+    for step in range(first, last + 1):
+        mu, nu = 0.9 * mu, 0.999 * nu
+        mu_hat, nu_hat = mu / (1 - 0.9 ** (step + 1)), nu / (1 - 0.999 ** (step + 1))
+        rows = rows - float(schedule(step)) * mu_hat / (np.sqrt(nu_hat) + 1e-8)
+    return rows, mu, nu
+
+
+@pytest.mark.parametrize(("written", "now"), [(0, 1), (0, 2), (3, 40), (-1, 7), (150, 700)])
+def test_caught_up_rows_equal_dense_adam_steps_with_zero_gradient(written, now):
+    schedule = optax.linear_schedule(1e-2, 2e-3, 500)
+    future = future_rates(schedule, 500)
+    rows = _grads(1, (3, 5))
+    mu = 0.1 * _grads(2, (3, 5)) * (written >= 0)
+    nu = (0.05 * _grads(3, (3, 5))) ** 2 * (written >= 0)
+    got = caught_up(rows, mu, nu, jnp.full(3, written), future, jnp.int32(now))
+    expected = _dense_zero_gradient_steps(rows, mu, nu, written + 1, now - 1, schedule)
+    for g, e in zip(got, expected, strict=True):
+        np.testing.assert_allclose(g, e, rtol=2e-5, atol=1e-8)
+
+
+def test_future_rates_are_linear_in_the_rate():
+    # The trainer keeps one table per unit rate and scales the catch-up by each network's.
+    shape = optax.linear_schedule(1.0, 0.1, 60)
+    scaled = optax.linear_schedule(3e-3, 3e-4, 60)
+    rows, mu, nu = _grads(4, (2, 3)), 0.2 * _grads(5, (2, 3)), 0.01 * _grads(6, (2, 3)) ** 2
+    last, now = jnp.array([2, 30]), jnp.int32(45)
+    by_shape = caught_up(rows, mu, nu, last, future_rates(shape, 60), now, rate=3e-3)
+    by_rate = caught_up(rows, mu, nu, last, future_rates(scaled, 60), now)
+    for a, b in zip(by_shape, by_rate, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5)
+
+
+def test_adam_step_is_optax_adam():
+    rows, grads = _grads(7, (4, 3)), _grads(8, (4, 3))
+    mu, nu = 0.1 * _grads(9, (4, 3)), 0.01 * _grads(10, (4, 3)) ** 2
+    state = optax.ScaleByAdamState(jnp.int32(5), mu, nu)
+    updates, state = optax.scale_by_adam().update(grads, state)
+    got_rows, got_mu, got_nu = adam_step(rows, mu, nu, grads, jnp.int32(5), 0.01)
+    np.testing.assert_allclose(got_rows, rows - 0.01 * updates, rtol=1e-6)
+    np.testing.assert_allclose(got_mu, state.mu, rtol=1e-6)
+    np.testing.assert_allclose(got_nu, state.nu, rtol=1e-6)

@@ -285,6 +285,63 @@ def test_lazy_rows_leave_unvisited_rows_alone_unlike_dense_momentum():
             assert np.allclose(rows_one[2:], rows_two[2:]) != moves
 
 
+def _settled(cfg, states):
+    return optimiser.settle_pair(*states, cfg)
+
+
+@pytest.mark.parametrize("clip", [None, 0.05])
+def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
+    env_params = dataclasses.replace(SMALL, resolution=(3, 3), max_steps=12)
+    dense = config.paper(env_params, **{**TINY, "row_chunk": 4}, row_updates="dense",
+                         max_grad_norm=clip, actor_lr=1e-2, critic_lr=1e-2,
+                         final_lr_fraction=0.5)
+    deferred = config.replace(dense, row_updates="deferred")
+    visits = [[0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], [0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1],
+              [5, 5, 5, 5, 5, 5, 5, 5, 5, 5, 5, 5], [2, 3, 2, 3, 2, 3, 2, 3, 2, 3, 2, 3],
+              [8, 7, 6, 5, 4, 3, 2, 1, 0, 1, 1, 1]]
+    batches = [_batch_over(cells, dense, seed=20 + i) for i, cells in enumerate(visits)]
+    dense_states = deferred_states = None
+    for batch in batches:
+        dense_states = _one_step(dense, batch, dense_states)
+        deferred_states = _one_step(deferred, batch, deferred_states)
+        settled = _settled(deferred, deferred_states)
+        for d, z in zip(dense_states, settled, strict=True):
+            # Clipped, some gradients are as small as Adam's eps (1e-8), where the deferred
+            # steps take eps at a row's first missed step: up to 0.2% of a step (lr 1e-2).
+            _leaves_close(d.params, z.params, rtol=2e-5, atol=1e-7 if clip is None else 2e-5)
+            dense_mu = optax.tree_utils.tree_get(d.opt_state, "mu")
+            np.testing.assert_allclose(z.table_moments.mu, networks.table(dense_mu), rtol=1e-5,
+                                       atol=1e-9)
+    # Rows 6-8 were skipped for three steps: dense momentum moved them, and so did deferred.
+    lazy_states = None
+    for batch in batches[:4]:
+        lazy_states = _one_step(config.replace(dense, row_updates="lazy"), batch, lazy_states)
+    assert not np.allclose(networks.table(lazy_states[0].params)[6:],
+                           networks.table(_settled(deferred, deferred_states)[0].params)[6:])
+
+
+def test_deferred_rows_are_read_as_dense_adam_holds_them():
+    env_params = dataclasses.replace(SMALL, resolution=(3, 3), max_steps=12)
+    cfg = config.paper(env_params, **{**TINY, "row_chunk": 4}, row_updates="deferred",
+                       actor_lr=1e-2, critic_lr=1e-2)
+    nets = cell_batch.networks_for(cfg)
+    states = None
+    for i, cells in enumerate([[0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], [0, 1, 0, 1, 0, 1]]):
+        states = _one_step(cfg, _batch_over(cells, cfg, seed=40 + i), states)
+    current = optimiser.current_pair(*states, cfg)
+    settled = _settled(cfg, states)
+    cells = jnp.arange(9)
+    table_now = networks.table(states[0].params)
+    assert not np.allclose(table_now[2:], networks.table(settled[0].params)[2:])
+    np.testing.assert_allclose(nets.actor.apply(current[0], cells),
+                               nets.actor.apply(settled[0].params, cells), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(nets.critic.apply(current[1], cells),
+                               nets.critic.apply(settled[1].params, cells), rtol=1e-6, atol=1e-7)
+    # Settling again changes nothing: the rows are already caught up.
+    again = _settled(cfg, settled)
+    _leaves_close(again[0].params, settled[0].params, rtol=1e-7, atol=0)
+
+
 # ----------------------------------------------------------------------------- training
 
 
@@ -408,6 +465,27 @@ def test_stop_after_then_resume_equals_an_uninterrupted_run():
     _leaves_equal((finished.state, finished.curves, finished.greedy),
                   (whole.state, whole.curves, whole.greedy))
     _leaves_equal(_host(part.state), kept)  # resume leaves its input intact
+
+
+def test_paper_training_with_deferred_rows_equals_dense_adam_and_resumes_exactly():
+    # The rollouts read deferred rows through the actor's "deferred" collection, the batch
+    # through the trainer's gathers, and every chunk ends settled: the run is dense Adam's.
+    dense = _paper(n_updates=6, curve_every=3, actor_lr=3e-2, critic_lr=3e-2,
+                   final_lr_fraction=0.5)
+    deferred = config.replace(dense, row_updates="deferred")
+    by_dense = training.train(dense, seeds=2, progress=False)
+    whole = training.train(deferred, seeds=2, progress=False)
+    np.testing.assert_array_equal(whole.curves.episodes, by_dense.curves.episodes)
+    np.testing.assert_allclose(whole.curves.mean_return, by_dense.curves.mean_return,
+                               rtol=1e-5)
+    for mine, theirs in ((whole.state.actor, by_dense.state.actor),
+                         (whole.state.critic, by_dense.state.critic)):
+        # Off by more than 1e-6 only where sqrt(nu) is within 100x of Adam's eps (measured:
+        # the worst, 5e-5 = 0.15% of a step, at sqrt(nu) = 3e-8).
+        _leaves_close(mine.params, theirs.params, rtol=1e-4, atol=1e-4)
+    part = training.train(deferred, seeds=2, progress=False, stop_after=3)
+    finished = training.resume(part, progress=False)
+    _leaves_equal((finished.state, finished.curves), (whole.state, whole.curves))
 
 
 def test_progress_bar_runs(capsys):

@@ -108,7 +108,7 @@ def over_chunks(n_unique: Array, cfg: TrainConfig, axes, body, initial):
 
 
 def _gather(variables, cells: Array, n_cells: int):
-    rows = jnp.take(networks.table(variables), jnp.minimum(cells, n_cells - 1), axis=0)
+    rows, variables = networks.current_rows(variables, jnp.minimum(cells, n_cells - 1))
     return networks.with_table(variables, rows)
 
 

@@ -15,7 +15,7 @@ from apnjax import _checks
 from apnjax._pytree import pytree_dataclass, static
 from apnjax.agents import rollouts
 
-ROW_UPDATES = ("dense", "lazy")
+ROW_UPDATES = ("dense", "deferred", "lazy")
 
 
 @pytree_dataclass
@@ -38,9 +38,12 @@ class Hyperparameters:
         critic_hidden: width of the critic's hidden layer; None: the number of cells (paper).
         row_updates: how the cell tables (the first layer of both networks, one row per cell)
             are optimised: ``"dense"`` is ordinary Adam over the whole table (what PyTorch
-            does); ``"lazy"`` updates only the rows of cells visited in the batch, with Adam
-            moments kept per row (unvisited rows keep their moments and do not move). Lazy
-            costs work proportional to the visited cells instead of the whole table.
+            does); ``"deferred"`` is the same Adam at the cost of the visited rows only (an
+            unvisited row's momentum steps are applied when it is next read or written;
+            equal to dense up to Adam's eps term); ``"lazy"`` updates only the visited rows
+            and lets the moments of unvisited rows pause (PyTorch's ``SparseAdam``: a
+            different optimiser). Both row modes cost work proportional to the visited cells
+            instead of the whole table.
         row_chunk: cells processed together when the networks are updated.
     """
 

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from apnjax import env as environment
+from apnjax.agents import row_adam
 
 Array = jax.Array
 
@@ -40,7 +41,26 @@ class CellDense(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(),
                             (self.n_cells, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        return jnp.take(kernel, cells, axis=0) + bias
+        rows = jnp.take(kernel, cells, axis=0)
+        if self.has_variable("deferred", "mu"):
+            deferred = {name: self.get_variable("deferred", name) for name in DEFERRED}
+            rows = deferred_rows(rows, cells, deferred)
+        return rows + bias
+
+
+# What the "deferred" collection of a network's variables holds (``optimiser.current``).
+DEFERRED = ("mu", "nu", "last", "future", "step", "rate")
+
+
+def deferred_rows(rows: Array, cells: Array, deferred) -> Array:
+    """``rows`` = table[cells], caught up to the present by the ``deferred`` collection (the
+    deferred row Adam's state: ``apnjax.agents.row_adam.caught_up``)."""
+    flat = cells.reshape(-1)
+    caught, _, _ = row_adam.caught_up(
+        rows.reshape(flat.shape[0], -1), jnp.take(deferred["mu"], flat, axis=0),
+        jnp.take(deferred["nu"], flat, axis=0), jnp.take(deferred["last"], flat),
+        deferred["future"], deferred["step"], deferred["rate"])
+    return caught.reshape(rows.shape)
 
 
 class Actor(nn.Module):
@@ -86,6 +106,16 @@ def make_networks(env_params: environment.EnvParams, actor_hidden: tuple[int, ..
     """The actor and critic for an environment."""
     actor = Actor(env_params.n_cells, env_params.n_headings, tuple(actor_hidden))
     return actor, Critic(env_params.n_cells, critic_hidden)
+
+
+def current_rows(variables, cells: Array) -> tuple[Array, dict]:
+    """(table[cells] as the network applies it, the variables without a "deferred"
+    collection): the rows a network restricted to ``cells`` starts from."""
+    rows = jnp.take(table(variables), cells, axis=0)
+    if "deferred" not in variables:
+        return rows, variables
+    rest = {name: value for name, value in variables.items() if name != "deferred"}
+    return deferred_rows(rows, cells, variables["deferred"]["lookup"]), rest
 
 
 def table(variables) -> Array:

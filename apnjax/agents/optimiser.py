@@ -1,13 +1,19 @@
-"""Adam on the networks through optax: dense, as PyTorch would, or lazily on the visited rows.
+"""Adam on the networks through optax: dense, as PyTorch would, or on the visited rows.
 
 Both learning rates decay linearly (``optax.linear_schedule``) to ``final_lr_fraction`` of
 their start over the run's Adam steps, and each network's gradient is clipped to the global
 norm ``max_grad_norm``. ``row_updates="dense"`` scatters the row gradients of a batch into a
 full gradient and runs ``optax.chain(optax.clip_by_global_norm, optax.adam(schedule))`` on
-every parameter. ``"lazy"`` runs the same Adam on the shared (non-table) weights and
-``apnjax.agents.row_adam`` on the visited table rows only: an update then costs
-O(visited cells) instead of O(cells), but the moments of unvisited rows pause instead of
-decaying (so the two differ once some row is skipped; they agree while every row is visited).
+every parameter. The other two run the same Adam on the shared (non-table) weights and a row
+Adam (``apnjax.agents.row_adam``) on the visited table rows only, so that an update costs
+O(visited cells) instead of O(cells):
+- ``"deferred"`` is dense Adam's arithmetic, deferred: a row not visited for k steps receives
+  the k momentum steps dense Adam would have given it when it is next read (``current``: the
+  rollouts and the batch see the rows dense Adam would hold) or written, and at the end of
+  every chunk of updates (``settle``). Equal to ``"dense"`` up to Adam's eps term.
+- ``"lazy"`` lets the moments of unvisited rows pause instead of decaying, like PyTorch's
+  ``SparseAdam``: it differs from dense once some row is skipped (a visit moves a row once,
+  where dense Adam's momentum keeps moving it for tens of steps).
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from apnjax.agents import networks
+from apnjax.agents import networks, row_adam
 from apnjax.agents.cell_batch import (
     CellBatch,
     Networks,
@@ -42,7 +48,8 @@ class NetworkState(NamedTuple):
         params: the flax variables.
         opt_state: the optax state of all parameters (dense rows) or of all but the cell
             table (lazy rows).
-        table_moments: lazy rows: the ``row_adam.RowAdamState`` of the cell table; else None.
+        table_moments: the row Adam's state of the cell table (``row_adam.RowAdamState``
+            for lazy rows, ``row_adam.DeferredRowAdamState`` for deferred ones); dense: None.
         step: Adam steps taken (the learning-rate schedule's and the row Adam's count).
     """
 
@@ -81,8 +88,67 @@ def network_state(params, cfg: TrainConfig) -> NetworkState:
     if cfg.algorithm.row_updates == "dense":
         return NetworkState(params, _optimizer(1.0, cfg, True).init(params), None, step)
     shared = networks.without_table(params)
-    return NetworkState(params, _optimizer(1.0, cfg, False).init(shared),
-                        scale_by_row_adam().init(networks.table(params)), step)
+    table = networks.table(params)
+    if cfg.algorithm.row_updates == "lazy":
+        moments = scale_by_row_adam().init(table)
+    else:
+        moments = row_adam.DeferredRowAdamState(
+            jnp.zeros_like(table), jnp.zeros_like(table),
+            jnp.full(table.shape[:1], -1, jnp.int32), _future_rates(cfg))
+    return NetworkState(params, _optimizer(1.0, cfg, False).init(shared), moments, step)
+
+
+def _future_rates(cfg: TrainConfig) -> Array:
+    # Per unit learning rate: both networks' schedules have the same shape.
+    return row_adam.future_rates(_schedule(1.0, cfg), cfg.adam_steps)
+
+
+def refresh(state: NetworkState, cfg: TrainConfig) -> NetworkState:
+    """The state with its deferred rows' rate table made for ``cfg``'s schedule (a run
+    resumed with another length or decay); other row updates: ``state`` itself."""
+    if cfg.algorithm.row_updates != "deferred":
+        return state
+    return state._replace(table_moments=state.table_moments._replace(future=_future_rates(cfg)))
+
+
+def current(state: NetworkState, learning_rate, cfg: TrainConfig):
+    """The network's variables, to apply it as it stands after the steps taken.
+
+    Deferred rows: the variables carry a ``"deferred"`` collection from which the cell
+    table (``networks.CellDense``) and the trainer's row gathers catch every row they read
+    up to the present (the table itself holds each row as of its last visit).
+    """
+    if cfg.algorithm.row_updates != "deferred":
+        return state.params
+    moments = state.table_moments
+    deferred = {"mu": moments.mu, "nu": moments.nu, "last": moments.last,
+                "future": moments.future, "step": state.step, "rate": learning_rate}
+    return {**state.params, "deferred": {"lookup": deferred}}
+
+
+def current_pair(actor: NetworkState, critic: NetworkState, cfg: TrainConfig) -> tuple:
+    """``current`` of the actor and of the critic, at their own learning rates."""
+    return both(lambda state, rate: current(state, rate, cfg), (actor, critic),
+                _learning_rates(cfg))
+
+
+def settle(state: NetworkState, learning_rate, cfg: TrainConfig) -> NetworkState:
+    """Deferred rows: every row caught up to the present (its ``params`` are then dense
+    Adam's, to save, evaluate or prolong). Other row updates: ``state`` itself."""
+    if cfg.algorithm.row_updates != "deferred":
+        return state
+    moments = state.table_moments
+    kernel, mu, nu = row_adam.caught_up(networks.table(state.params), moments.mu, moments.nu,
+                                        moments.last, moments.future, state.step, learning_rate)
+    moments = moments._replace(mu=mu, nu=nu, last=jnp.full_like(moments.last, state.step - 1))
+    return state._replace(params=networks.with_table(state.params, kernel),
+                          table_moments=moments)
+
+
+def settle_pair(actor: NetworkState, critic: NetworkState, cfg: TrainConfig) -> tuple:
+    """``settle`` of the actor and of the critic."""
+    return both(lambda state, rate: settle(state, rate, cfg), (actor, critic),
+                _learning_rates(cfg))
 
 
 def _dense_step(state: NetworkState, grads, learning_rate, cfg: TrainConfig) -> NetworkState:
@@ -105,15 +171,27 @@ def _squared_norm(tree) -> Array:
     return sum(jnp.sum(x * x) for x in jax.tree.leaves(tree))
 
 
-def _lazy_rows(state: NetworkState, visited: Array, row_grads: Array, scale: Array,
-               learning_rate, cfg: TrainConfig) -> NetworkState:
-    """Row Adam on the table rows of the ``visited`` cells (at the network's step)."""
-    updates, moments = scale_by_row_adam().update(row_grads * scale, state.table_moments,
-                                                  rows=visited, count=state.step)
-    rate = _schedule(learning_rate, cfg)(state.step)
+def _write_rows(state: NetworkState, visited: Array, row_grads: Array, scale: Array,
+                learning_rate, cfg: TrainConfig) -> NetworkState:
+    """The row Adam's step on the table rows of the ``visited`` cells (at the network's step);
+    ``row_grads`` are their gradients, before the clip's ``scale``."""
+    moments, step = state.table_moments, state.step
+    rate = _schedule(learning_rate, cfg)(step)
     kernel = networks.table(state.params)
     rows = jnp.minimum(visited, kernel.shape[0] - 1)
-    kernel = kernel.at[visited].set(kernel[rows] - rate * updates, mode="drop")
+    if cfg.algorithm.row_updates == "lazy":
+        updates, moments = scale_by_row_adam().update(row_grads * scale, moments, rows=visited,
+                                                      count=step)
+        new_rows = kernel[rows] - rate * updates
+    else:
+        caught = row_adam.caught_up(kernel[rows], moments.mu[rows], moments.nu[rows],
+                                    moments.last[rows], moments.future, step, learning_rate)
+        new_rows, mu, nu = row_adam.adam_step(*caught, row_grads * scale, step, rate)
+        moments = moments._replace(
+            mu=moments.mu.at[visited].set(mu, mode="drop"),
+            nu=moments.nu.at[visited].set(nu, mode="drop"),
+            last=moments.last.at[visited].set(step, mode="drop"))
+    kernel = kernel.at[visited].set(new_rows, mode="drop")
     return state._replace(params=networks.with_table(state.params, kernel),
                           table_moments=moments)
 
@@ -141,11 +219,11 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
                          for s in (actor, critic))
 
     def gradients(states, i):
-        return chunk_gradients(states[0].params, states[1].params, batch, i, nets, cfg)
+        return chunk_gradients(*current_pair(*states, cfg), batch, i, nets, cfg)
 
     def apply_rows(states, visited, grads, scales):
-        return both(lambda s, g, scale, lr: _lazy_rows(s, visited, networks.table(g), scale, lr,
-                                                       cfg), states, grads, scales, rates)
+        return both(lambda s, g, scale, lr: _write_rows(s, visited, networks.table(g), scale,
+                                                        lr, cfg), states, grads, scales, rates)
 
     def add_shared(totals, grads):
         return both(lambda t, g: jax.tree.map(jnp.add, t, networks.without_table(g)), totals,
@@ -192,4 +270,5 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
     return both(shared_step, states, shared, scales, rates)
 
 
-__all__ = ["NetworkState", "init_network", "network_state", "optimise"]
+__all__ = ["NetworkState", "current", "current_pair", "init_network", "network_state", "optimise",
+           "refresh", "settle", "settle_pair"]
