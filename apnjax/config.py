@@ -109,6 +109,9 @@ def _env(env_or_preset) -> EnvParams:
 def paper(env, **changes) -> TrainConfig:
     """The paper's recipe: its A2C (SI Algorithm 1, ``EpisodicA2C``) at its settings.
 
+    Adam runs as PyTorch's does, over every parameter, computed on the visited table rows only
+    (``row_updates="deferred"``: equal to ``"dense"`` up to Adam's eps, about 3x faster).
+
     Args:
         env: an ``EnvParams``, or a ``Preset``: then the run is the paper's training length
             (Table B.1), ``training_episodes / episodes_per_update`` updates, and running out
@@ -124,7 +127,9 @@ def paper(env, **changes) -> TrainConfig:
         # shear-II, 170k episodes, 4/4 at +1.2%); free, the discounted policy loiters to the
         # time-out (0/2 arrive).
         changes.setdefault("timeout_penalty_multiplier", env.env.boundary_penalty_multiplier)
-    cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C()), **changes)
+    # Deferred rows: the paper's (PyTorch's) dense Adam, at the cost of the visited rows.
+    cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C(row_updates="deferred")),
+                  **changes)
     if isinstance(env, Preset) and "n_updates" not in length:
         # Table B.1 counts episodes: the updates follow from the episodes per update.
         n_updates = max(1, round(env.training_episodes / cfg.algorithm.episodes_per_update))

@@ -499,6 +499,7 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert isinstance(paper_cfg.algorithm, agents.EpisodicA2C) and paper_cfg.n_updates == 26_000
     assert (paper_cfg.algorithm.actor_lr, paper_cfg.algorithm.critic_lr) == (1e-4, 2e-4)
     assert paper_cfg.critic_width == 53 * 53 and paper_cfg.algorithm.actor_hidden == (250, 50)
+    assert paper_cfg.algorithm.row_updates == "deferred"  # dense Adam, computed lazily
     assert paper_cfg.n_updates % paper_cfg.curve_every == 0
     # The paper's length is counted in episodes: fewer per update, more updates.
     assert config.paper(preset("linear-I"), episodes_per_update=5).n_updates == 52_000
