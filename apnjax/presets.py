@@ -81,7 +81,8 @@ _TABLE: dict[str, _Row] = {
         lambda: fields.grf(2.0, 0.25, _GRF_SEED, domain=_GRF_BOX), (50, 50), 0.2, _GRF_BOX,
         (2.0, 2.0), (8.0, 8.0), 200, 160_000, description="Force -k grad U of a Gaussian "
         "random potential, alpha = 2, k = 0.25 (Fig. 3e). Inferred: domain [0, 10]^2, seed 0, "
-        "gradient per unit length, start (2, 2), target (8, 8), radius 0.2, max_steps 200.",
+        "gradient per unit length, start (2, 2), target (8, 8), radius 0.2, max_steps 200. "
+        "|f| / v0 at the 500^2 nodes: median 1.30, max 5.48, above 1 at 66% of them.",
     ),
     "grf2-II": _Row(
         lambda: fields.grf(2.0, 0.25, _GRF_SEED, domain=_GRF_BOX), (50, 50), 0.2, _GRF_BOX,
@@ -92,7 +93,8 @@ _TABLE: dict[str, _Row] = {
         lambda: fields.grf(4.0, 1.5, _GRF_SEED, domain=_GRF_BOX), (50, 50), 0.2, _GRF_BOX,
         (2.0, 2.0), (8.0, 8.0), 200, 200_000, reward_goal=20.0, boundary_penalty_multiplier=2.0,
         description="Force -k grad U of a Gaussian random potential, alpha = 4, k = 1.5 "
-        "(Fig. 3f); R_G = 20 and a doubled boundary penalty as the SI says. Inferred as grf2-I.",
+        "(Fig. 3f); R_G = 20 and a doubled boundary penalty as the SI says. Inferred as grf2-I. "
+        "|f| / v0 at the 500^2 nodes: median 0.68, max 2.67, above 1 at 22% of them.",
     ),
     "grf4-II": _Row(
         lambda: fields.grf(4.0, 1.5, _GRF_SEED, domain=_GRF_BOX), (50, 50), 0.2, _GRF_BOX,

@@ -50,3 +50,15 @@ def test_linear_start_and_target():
 def test_unknown_preset_names_the_choices():
     with pytest.raises(ValueError, match="unknown preset 'linear-3'; choose one of linear-I"):
         preset("linear-3")
+
+
+@pytest.mark.parametrize("name", ["grf2-I", "grf4-I"])
+def test_grf_descriptions_state_the_force_they_give(name):
+    # The SI does not say per what the gradient is taken: the description says what |f| / v0
+    # the inferred reading gives, and must stay true of the field.
+    params = preset(name).env
+    speed = float(params.field.k) * np.linalg.norm(np.asarray(params.field.values), axis=0)
+    speed = speed / params.v0
+    stated = (f"median {np.median(speed):.2f}, max {speed.max():.2f}, above 1 at "
+              f"{100 * np.mean(speed > 1):.0f}%")
+    assert stated in preset(name).description

@@ -6,8 +6,8 @@ auto-resetting episodes with GAE) and ``ppo.PPO``; ``hyperparameters`` holds wha
 share. The parts: ``networks`` (actor and critic with a row-lookup first layer),
 ``rollouts`` (the stochastic policy's episodes and the batches they make), ``returns``
 (Monte-Carlo returns, GAE), ``cell_batch`` (a batch summed per distinct cell; gradients row
-by row), ``optimiser`` (optax's Adam, dense or on the visited rows) and ``row_adam`` (the
-row Adam as an optax transformation). ``apnjax.train`` puts them together.
+by row), ``optimiser`` (optax's Adam, dense or on the visited rows) and ``row_adam`` (Adam
+on the visited rows: lazy, or dense Adam deferred). ``apnjax.train`` puts them together.
 """
 
 from apnjax.agents.a2c import A2C

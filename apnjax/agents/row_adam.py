@@ -1,4 +1,4 @@
-"""Adam on the visited rows of a table only, as an optax ``GradientTransformation``.
+"""Adam on the visited rows of a table only: paused (lazy) or deferred (dense Adam's arithmetic).
 
 The first layer of both networks is a table with one row per cell, and an update's batch
 visits a few of the cells. ``scale_by_row_adam`` keeps Adam's moments for every row but reads
