@@ -9,6 +9,7 @@ simulation), episodes and live agent-steps per second, and seconds.
 
     python benchmarks/train_grf.py [--presets grf4-I grf4-II] [--seeds 20] [--updates 800]
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
+    python benchmarks/train_grf.py --exploration  # where the random policy and fixed headings go
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import time
 import warnings
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import apnjax
@@ -43,6 +45,31 @@ def _speed(name: str, seeds: int, updates: int) -> None:
               f"{updates} updates, {summary.seconds:.0f} s)")
 
 
+def _exploration(name: str, episodes: int = 500) -> None:
+    """Where unguided swimmers end: the uniform random policy and every constant heading."""
+    params = apnjax.preset(name).env
+
+    def random_episode(key):
+        return env.rollout(key, params, lambda k, obs: jax.random.randint(k, (), 0,
+                                                                          params.n_headings))
+
+    def constant_heading(heading):
+        return env.rollout(jax.random.key(1), params, lambda k, obs: heading)
+
+    runs = jax.jit(jax.vmap(random_episode))(jax.random.split(jax.random.key(0), episodes))
+    positions = np.asarray(runs.positions)
+    last = positions[:, -50:]
+    wander = np.linalg.norm(last - last.mean(axis=1, keepdims=True), axis=-1).max(axis=1)
+    fixed = jax.jit(jax.vmap(constant_heading))(jnp.arange(params.n_headings, dtype=jnp.int32))
+    ends = positions[:, -1]
+    print(f"{name}, random policy ({episodes} episodes): {np.mean(np.asarray(runs.arrived)):.1%} "
+          f"arrive, {np.mean(np.asarray(runs.length) == params.max_steps):.1%} time out, end at "
+          f"{ends.mean(axis=0).round(2)} (spread {ends.std(axis=0).round(2)}), "
+          f"median move over the last 50 steps {np.median(wander):.2f}; constant headings: "
+          f"{int(np.sum(np.asarray(fixed.arrived)))} of {params.n_headings} arrive, "
+          f"{int(np.sum(np.asarray(fixed.left_domain)))} leave")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["grf4-I", "grf4-II"])
@@ -50,8 +77,13 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=800)
     parser.add_argument("--exploring-starts", type=float, default=0.0)
     parser.add_argument("--speed-only", action="store_true")
+    parser.add_argument("--exploration", action="store_true")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs")
+    if args.exploration:
+        for name in args.presets:
+            _exploration(name)
+        return
     if args.speed_only:
         for name in args.presets:
             _speed(name, args.seeds, 40)
