@@ -44,8 +44,8 @@ def _config(mode: str, grid: int, critic: str) -> config.TrainConfig:
     # Chunks of about a second or less (a rate needs two curve points), yet long enough that
     # the greedy evaluation at each chunk's end costs little.
     if mode == "paper":
-        return config.paper(env, row_updates="lazy", n_updates=100_000, curve_every=2,
-                            critic_hidden=critic_hidden)
+        # The recipe's deferred rows settle the whole table at each chunk's end: longer chunks.
+        return config.paper(env, n_updates=100_000, curve_every=50, critic_hidden=critic_hidden)
     return config.fast(env, n_updates=100_000, curve_every=1 if critic == "paper" else 5,
                        critic_hidden=critic_hidden)
 
