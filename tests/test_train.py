@@ -285,8 +285,21 @@ def test_lazy_rows_leave_unvisited_rows_alone_unlike_dense_momentum():
             assert np.allclose(rows_one[2:], rows_two[2:]) != moves
 
 
+_STEPPERS = {}
+
+
+def _deferred_step(cfg, batch, states=None):
+    """``_one_step`` compiled once per configuration (the batch is an argument)."""
+    if states is None:
+        return _one_step(cfg, batch)
+    if cfg not in _STEPPERS:
+        nets = cell_batch.networks_for(cfg)
+        _STEPPERS[cfg] = jax.jit(lambda a, c, b: optimiser.optimise(nets, a, c, b, cfg, None))
+    return _STEPPERS[cfg](*states, batch)
+
+
 def _settled(cfg, states):
-    return optimiser.settle_pair(*states, cfg)
+    return jax.jit(lambda a, c: optimiser.settle_pair(a, c, cfg))(*states)
 
 
 @pytest.mark.parametrize("clip", [None, 0.05])
@@ -302,8 +315,8 @@ def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
     batches = [_batch_over(cells, dense, seed=20 + i) for i, cells in enumerate(visits)]
     dense_states = deferred_states = None
     for batch in batches:
-        dense_states = _one_step(dense, batch, dense_states)
-        deferred_states = _one_step(deferred, batch, deferred_states)
+        dense_states = _deferred_step(dense, batch, dense_states)
+        deferred_states = _deferred_step(deferred, batch, deferred_states)
         settled = _settled(deferred, deferred_states)
         for d, z in zip(dense_states, settled, strict=True):
             # Clipped, some gradients are as small as Adam's eps (1e-8), where the deferred
@@ -315,7 +328,8 @@ def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
     # Rows 6-8 were skipped for three steps: dense momentum moved them, and so did deferred.
     lazy_states = None
     for batch in batches[:4]:
-        lazy_states = _one_step(config.replace(dense, row_updates="lazy"), batch, lazy_states)
+        lazy_states = _deferred_step(config.replace(dense, row_updates="lazy"), batch,
+                                     lazy_states)
     assert not np.allclose(networks.table(lazy_states[0].params)[6:],
                            networks.table(_settled(deferred, deferred_states)[0].params)[6:])
 
@@ -327,7 +341,7 @@ def test_deferred_rows_are_read_as_dense_adam_holds_them():
     nets = cell_batch.networks_for(cfg)
     states = None
     for i, cells in enumerate([[0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], [0, 1, 0, 1, 0, 1]]):
-        states = _one_step(cfg, _batch_over(cells, cfg, seed=40 + i), states)
+        states = _deferred_step(cfg, _batch_over(cells, cfg, seed=40 + i), states)
     current = optimiser.current_pair(*states, cfg)
     settled = _settled(cfg, states)
     cells = jnp.arange(9)
@@ -337,9 +351,9 @@ def test_deferred_rows_are_read_as_dense_adam_holds_them():
                                nets.actor.apply(settled[0].params, cells), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(nets.critic.apply(current[1], cells),
                                nets.critic.apply(settled[1].params, cells), rtol=1e-6, atol=1e-7)
-    # Settling again changes nothing: the rows are already caught up.
+    # Settling again changes nothing but rounding: the rows are already caught up.
     again = _settled(cfg, settled)
-    _leaves_close(again[0].params, settled[0].params, rtol=1e-7, atol=0)
+    _leaves_close(again[0].params, settled[0].params, rtol=1e-6, atol=1e-9)
 
 
 # ----------------------------------------------------------------------------- training
