@@ -41,10 +41,11 @@ _MEMORY_SHARE = 0.6  # of physical memory: the most a state may take to be run
 def _config(mode: str, grid: int, critic: str) -> config.TrainConfig:
     env = dataclasses.replace(preset("linear-I").env, resolution=(grid, grid))
     critic_hidden = None if critic == "paper" else 256
-    # Chunks of about a second or less (a rate needs two curve points), yet long enough that
-    # the greedy evaluation at each chunk's end costs little.
+    # Chunks short enough for two curve points within --seconds, yet long enough that the
+    # greedy evaluation at each chunk's end costs little.
     if mode == "paper":
-        # The recipe's deferred rows settle the whole table at each chunk's end: longer chunks.
+        # The recipe's deferred rows settle the whole table at each chunk's end: 50 updates
+        # (about 8 s at 20 seeds), so that one settling is shared by 50 updates.
         return config.paper(env, n_updates=100_000, curve_every=50, critic_hidden=critic_hidden)
     return config.fast(env, n_updates=100_000, curve_every=1 if critic == "paper" else 5,
                        critic_hidden=critic_hidden)

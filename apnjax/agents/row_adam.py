@@ -102,12 +102,10 @@ def caught_up(rows: Array, mu: Array, nu: Array, last: Array, future: Array, ste
 
 def adam_step(rows: Array, mu: Array, nu: Array, grads: Array, step,
               learning_rate) -> tuple[Array, Array, Array]:
-    """Adam step ``step`` (0-based) of (k, width) rows: new rows, mu, nu (optax's arithmetic)."""
-    mu = B1 * mu + (1.0 - B1) * grads
-    nu = B2 * nu + (1.0 - B2) * grads * grads
-    count = (step + 1).astype(jnp.float32)
-    update = (mu / (1.0 - B1**count)) / (jnp.sqrt(nu / (1.0 - B2**count)) + EPS)
-    return rows - learning_rate * update, mu, nu
+    """Adam step ``step`` (0-based) of (k, width) rows: new rows, mu, nu (``optax``'s Adam)."""
+    inner = optax.ScaleByAdamState(count=jnp.asarray(step, jnp.int32), mu=mu, nu=nu)
+    updates, inner = optax.scale_by_adam(b1=B1, b2=B2, eps=EPS).update(grads, inner)
+    return rows - learning_rate * updates, inner.mu, inner.nu
 
 
 def scale_by_row_adam(b1: float = B1, b2: float = B2,
