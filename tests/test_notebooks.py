@@ -59,6 +59,9 @@ def test_quickstart_runs_and_reports_the_exact_optimum(tmp_path, monkeypatch):
     assert _images(notebook) == 4  # paths, learning curves, policy map, Fig. 3a
 
 
+# In the slow suite: the noise notebook (its figure's API, noise_comparison, is tested in the
+# default suite by tests/test_noise_comparison.py).
+@pytest.mark.slow
 def test_noise_runs_a_row_per_noise_strength_and_draws_the_figure(tmp_path, monkeypatch):
     notebook = _run("noise", tmp_path, monkeypatch)
     rows = re.findall(r"^\| 0\.01 \| (\S+) \|", _text(notebook), flags=re.M)
@@ -67,7 +70,7 @@ def test_noise_runs_a_row_per_noise_strength_and_draws_the_figure(tmp_path, monk
     assert _images(notebook) == 1
 
 
-# In the slow suite (pytest -m slow): the default suite runs the quickstart and noise notebooks
+# In the slow suite (pytest -m slow): the default suite runs the quickstart notebook
 @pytest.mark.slow
 def test_k_sweep_runs_one_row_and_one_path_panel_per_strength(tmp_path, monkeypatch):
     notebook = _run("k_sweep", tmp_path, monkeypatch)

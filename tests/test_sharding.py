@@ -48,6 +48,9 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
+# In the slow suite (two fresh processes compile the run, about 80 s): jax.distributed over two
+# processes. The default suite keeps the two-device run against one device above.
+@pytest.mark.slow
 def test_two_processes_give_the_one_process_result(tmp_path):
     out, port = tmp_path / "result.apnjax", str(_free_port())
     workers = [subprocess.Popen([sys.executable, str(RUNNER), "process", str(rank), "2", port,

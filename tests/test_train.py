@@ -1,4 +1,5 @@
 import dataclasses
+import functools
 
 import jax
 import jax.monitoring
@@ -91,6 +92,7 @@ def _random_variables(module, key):
                                      for k, x in zip(keys, leaves, strict=True)])
 
 
+@functools.lru_cache(maxsize=None)
 def _nets_and_params(cfg, seed=0):
     nets = cell_batch.networks_for(cfg)
     keys = jax.random.split(jax.random.key(seed), 2)
@@ -222,25 +224,49 @@ def test_episode_collection_records_complete_episodes_in_a_slot_pool():
 # ----------------------------------------------------------------------------- optimiser
 
 
+# Compiled once per configuration (the batch and the states are arguments): eagerly, each
+# batch and each optimiser step cost seconds of op-by-op dispatch.
+_COMPILED = {}
+
+
+def _compiled(kind, cfg, make):
+    if (kind, cfg) not in _COMPILED:
+        _COMPILED[kind, cfg] = jax.jit(make(cell_batch.networks_for(cfg)))
+    return _COMPILED[kind, cfg]
+
+
 def _one_step(cfg, batch, states=None):
-    nets, actor_params, critic_params = _nets_and_params(cfg)
+    """One optimiser step of both networks from ``states`` (default: fresh ones)."""
     if states is None:
-        states = []
-        for module, params in ((nets.actor, actor_params), (nets.critic, critic_params)):
-            fresh = optimiser.init_network(module, jax.random.key(0), cfg)
-            states.append(fresh._replace(params=params))
-    return jax.jit(lambda a, c: optimiser.optimise(nets, a, c, batch, cfg, None))(*states)
+        _, actor_params, critic_params = _nets_and_params(cfg)
+
+        def fresh(nets):
+            def init(a, c):
+                return tuple(optimiser.init_network(module, jax.random.key(0), cfg)._replace(
+                    params=params) for module, params in ((nets.actor, a), (nets.critic, c)))
+            return init
+        states = _compiled("init", cfg, fresh)(actor_params, critic_params)
+    step = _compiled("step", cfg, lambda nets: lambda a, c, b: optimiser.optimise(
+        nets, a, c, b, cfg, None))
+    return step(*states, batch)
 
 
 def _batch_over(cells, cfg, seed):
     """A paper batch whose single long episode visits ``cells``."""
-    nets, _, critic_params = _nets_and_params(cfg)
+    _, _, critic_params = _nets_and_params(cfg)
+
+    def make(nets):
+        def batch(cells, rewards, actions, critic_params):
+            n = cells.shape[0]
+            episodes = rollouts.Episodes(cells[None], actions, rewards, jnp.array([n]),
+                                         jnp.array([False]), jnp.int32(n))
+            return rollouts.monte_carlo_batch(episodes, nets.critic, critic_params, cfg)
+        return batch
+
     n = len(cells)
     rewards = jax.random.normal(jax.random.key(seed), (1, n))
     actions = jax.random.randint(jax.random.key(seed + 1), (1, n), 0, 8)
-    episodes = rollouts.Episodes(jnp.asarray(cells)[None], actions, rewards, jnp.array([n]),
-                                 jnp.array([False]), jnp.int32(n))
-    return rollouts.monte_carlo_batch(episodes, nets.critic, critic_params, cfg)
+    return _compiled("batch", cfg, make)(jnp.asarray(cells), rewards, actions, critic_params)
 
 
 @pytest.mark.parametrize("clip", [None, 0.05])
@@ -285,21 +311,9 @@ def test_lazy_rows_leave_unvisited_rows_alone_unlike_dense_momentum():
             assert np.allclose(rows_one[2:], rows_two[2:]) != moves
 
 
-_STEPPERS = {}
-
-
-def _deferred_step(cfg, batch, states=None):
-    """``_one_step`` compiled once per configuration (the batch is an argument)."""
-    if states is None:
-        return _one_step(cfg, batch)
-    if cfg not in _STEPPERS:
-        nets = cell_batch.networks_for(cfg)
-        _STEPPERS[cfg] = jax.jit(lambda a, c, b: optimiser.optimise(nets, a, c, b, cfg, None))
-    return _STEPPERS[cfg](*states, batch)
-
-
 def _settled(cfg, states):
-    return jax.jit(lambda a, c: optimiser.settle_pair(a, c, cfg))(*states)
+    return _compiled("settle", cfg, lambda nets: lambda a, c: optimiser.settle_pair(a, c, cfg))(
+        *states)
 
 
 @pytest.mark.parametrize("clip", [None, 0.05])
@@ -315,8 +329,8 @@ def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
     batches = [_batch_over(cells, dense, seed=20 + i) for i, cells in enumerate(visits)]
     dense_states = deferred_states = None
     for batch in batches:
-        dense_states = _deferred_step(dense, batch, dense_states)
-        deferred_states = _deferred_step(deferred, batch, deferred_states)
+        dense_states = _one_step(dense, batch, dense_states)
+        deferred_states = _one_step(deferred, batch, deferred_states)
         settled = _settled(deferred, deferred_states)
         for d, z in zip(dense_states, settled, strict=True):
             # Clipped, some gradients are as small as Adam's eps (1e-8), where the deferred
@@ -328,7 +342,7 @@ def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
     # Rows 6-8 were skipped for three steps: dense momentum moved them, and so did deferred.
     lazy_states = None
     for batch in batches[:4]:
-        lazy_states = _deferred_step(config.replace(dense, row_updates="lazy"), batch,
+        lazy_states = _one_step(config.replace(dense, row_updates="lazy"), batch,
                                      lazy_states)
     assert not np.allclose(networks.table(lazy_states[0].params)[6:],
                            networks.table(_settled(deferred, deferred_states)[0].params)[6:])
@@ -340,8 +354,8 @@ def test_deferred_rows_are_read_as_dense_adam_holds_them():
                        actor_lr=1e-2, critic_lr=1e-2)
     nets = cell_batch.networks_for(cfg)
     states = None
-    for i, cells in enumerate([[0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], [0, 1, 0, 1, 0, 1]]):
-        states = _deferred_step(cfg, _batch_over(cells, cfg, seed=40 + i), states)
+    for i, cells in enumerate([[0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], [0, 1] * 6]):
+        states = _one_step(cfg, _batch_over(cells, cfg, seed=40 + i), states)
     current = optimiser.current_pair(*states, cfg)
     settled = _settled(cfg, states)
     cells = jnp.arange(9)
