@@ -9,7 +9,7 @@ simulation), episodes and live agent-steps per second, and seconds.
 
     python benchmarks/train_grf.py [--presets grf4-I grf4-II] [--seeds 20] [--updates 800]
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
-    python benchmarks/train_grf.py --exploration  # where the random policy and fixed headings go
+    python benchmarks/train_grf.py --exploration  # where random and held headings go
 """
 
 from __future__ import annotations
@@ -45,8 +45,25 @@ def _speed(name: str, seeds: int, updates: int) -> None:
               f"{updates} updates, {summary.seconds:.0f} s)")
 
 
+def _held_headings(key, episodes: int, steps: int, n_headings: int, hold: float):
+    """Action sequences of a random policy that keeps its last heading with probability
+    ``hold`` at each step (else draws a uniform one): temporally correlated exploration."""
+    fresh_key, hold_key = jax.random.split(key)
+    fresh = jax.random.randint(fresh_key, (steps, episodes), 0, n_headings)
+    keep = jax.random.uniform(hold_key, (steps, episodes)) < hold
+
+    def one_step(last, drawn):
+        action = jnp.where(drawn[1], last, drawn[0])
+        return action, action
+
+    _, actions = jax.lax.scan(one_step, fresh[0], (fresh, keep))
+    return actions.T.astype(jnp.int32)
+
+
 def _exploration(name: str, episodes: int = 500) -> None:
-    """Where unguided swimmers end: the uniform random policy and every constant heading."""
+    """Where unguided swimmers end: the uniform random policy, random policies that hold
+    their heading, every constant heading; and from how much of the domain the target can
+    be reached within the episode limit at all (first-order HJ's time-to-reach map)."""
     params = apnjax.preset(name).env
 
     def random_episode(key):
@@ -68,6 +85,21 @@ def _exploration(name: str, episodes: int = 500) -> None:
           f"median move over the last 50 steps {np.median(wander):.2f}; constant headings: "
           f"{int(np.sum(np.asarray(fixed.arrived)))} of {params.n_headings} arrive, "
           f"{int(np.sum(np.asarray(fixed.left_domain)))} leave")
+    fly = jax.jit(jax.vmap(lambda actions: env.replay(params, actions)))
+    for hold in (0.5, 0.8, 0.9, 0.95, 0.98):
+        held = fly(_held_headings(jax.random.key(2), 4 * episodes, params.max_steps,
+                                  params.n_headings, hold))
+        print(f"  holding the heading with probability {hold} (mean run "
+              f"{1 / (1 - hold):.0f} steps, {4 * episodes} episodes): "
+              f"{np.mean(np.asarray(held.arrived)):.2%} arrive, "
+              f"{np.mean(np.asarray(held.left_domain)):.1%} leave")
+    limit = params.max_steps * float(params.dt)
+    reach = optimal.hj(params.field, params.domain, params.start, params.target,
+                       radius=float(params.target_radius), accuracy="low", max_time=limit)
+    times = np.asarray(reach.arrival_times)
+    print(f"  the target can be reached within {limit / 4:.0f} / {limit / 2:.0f} time units "
+          f"from {np.mean(times <= limit / 4):.0%} / {np.mean(times <= limit / 2):.0%} of the "
+          f"domain (HJ first order, 201^2 nodes; from the start: {reach.time:.2f})")
 
 
 def main() -> None:
