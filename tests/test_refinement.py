@@ -12,6 +12,7 @@ import apnjax
 from apnjax import env
 from apnjax.agents import cell_batch
 from apnjax.refinement import parent_cells, prolong, refined_env
+from apnjax.training import TrainResult
 
 
 def test_every_fine_cell_maps_to_the_coarse_cell_that_holds_it():
@@ -60,7 +61,9 @@ def test_a_refined_run_starts_from_the_coarse_parameters():
 
 
 def test_refine_refuses_the_paper_critic_and_bad_factors():
-    paper = apnjax.train(_paper(critic_hidden=None), seeds=1, progress=False)
+    # Refused from the configuration alone, before any of the result's arrays is read.
+    empty = TrainResult(*[None] * len(TrainResult._fields))
+    paper = empty._replace(config=_paper(critic_hidden=None))
     with pytest.raises(ValueError, match="critic of fixed width"):
         apnjax.refine(paper, progress=False)
     with pytest.raises(ValueError, match="factor must be an integer >= 2"):

@@ -92,7 +92,7 @@ def _random_variables(module, key):
                                      for k, x in zip(keys, leaves, strict=True)])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _nets_and_params(cfg, seed=0):
     nets = cell_batch.networks_for(cfg)
     keys = jax.random.split(jax.random.key(seed), 2)
