@@ -97,9 +97,11 @@ def _exploration(name: str, episodes: int = 500) -> None:
     reach = optimal.hj(params.field, params.domain, params.start, params.target,
                        radius=float(params.target_radius), accuracy="low", max_time=limit)
     times = np.asarray(reach.arrival_times)
-    print(f"  the target can be reached within {limit / 4:.0f} / {limit / 2:.0f} time units "
-          f"from {np.mean(times <= limit / 4):.0%} / {np.mean(times <= limit / 2):.0%} of the "
-          f"domain (HJ first order, 201^2 nodes; from the start: {reach.time:.2f})")
+    # The map's times are the grid's claims, not flown paths (at the start it claims more
+    # than the certified optimum on grf4-I): a measure of reachability, not of times.
+    print(f"  first-order HJ's map (201^2 nodes, claimed, not flown) reaches the target within "
+          f"{limit / 4:.0f} / {limit / 2:.0f} time units from {np.mean(times <= limit / 4):.0%} "
+          f"/ {np.mean(times <= limit / 2):.0%} of the domain (from the start: {reach.time:.2f})")
 
 
 def main() -> None:

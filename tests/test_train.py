@@ -342,8 +342,7 @@ def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
     # Rows 6-8 were skipped for three steps: dense momentum moved them, and so did deferred.
     lazy_states = None
     for batch in batches[:4]:
-        lazy_states = _one_step(config.replace(dense, row_updates="lazy"), batch,
-                                     lazy_states)
+        lazy_states = _one_step(config.replace(dense, row_updates="lazy"), batch, lazy_states)
     assert not np.allclose(networks.table(lazy_states[0].params)[6:],
                            networks.table(_settled(deferred, deferred_states)[0].params)[6:])
 
