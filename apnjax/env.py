@@ -4,10 +4,11 @@ Continuous dynamics, discrete observation: the particle moves in continuous spac
 dr/dt = v0 n(psi) + f(r), and the agent sees only the index of the grid cell that holds r.
 Each step the agent picks one of ``n_headings`` headings psi = 2 pi m / n_headings, keeps it
 for a time ``dt`` and receives ``reward_step``; reaching the target ball adds ``reward_goal``
-and leaving the domain adds the boundary penalty ``boundary_penalty_multiplier * max_steps *
-reward_step`` (running out of steps adds ``timeout_penalty_multiplier`` times the same, 0 by
-default). An episode ends at the target (termination), outside the domain
-(termination) or after ``max_steps`` steps (truncation).
+and leaving the domain or hitting an obstacle adds the boundary penalty
+``boundary_penalty_multiplier * max_steps * reward_step`` (running out of steps adds
+``timeout_penalty_multiplier`` times the same, 0 by default). An episode ends at the target,
+outside the domain or at an obstacle (termination) or after ``max_steps`` steps
+(truncation).
 
 Arrival is detected inside a step, also when the path crosses the ball between two sub-steps,
 and ``info["arrival_time"]`` gives its exact time.
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apnjax import _checks, dynamics
+from apnjax import obstacles as obstacle_shapes
 from apnjax._pytree import pytree_dataclass, static
 from apnjax.fields import Field, GridField
 
@@ -80,6 +82,11 @@ class EnvParams:
             held constant within each substep, until the next decision. Either D given
             (even 0) draws the noise from the step's key; D = 0 flies exactly the
             deterministic step.
+        obstacles: a tuple of ``apnjax.obstacles`` (default: none). Entering one ends the
+            episode like leaving the domain (the same penalty; ``info["hit_obstacle"]``
+            says which it was); the collision is found on each substep's chord, and the
+            particle stops where the chord meets the obstacle. The start and the target's
+            centre must lie outside every obstacle.
     """
 
     field: Field
@@ -101,6 +108,7 @@ class EnvParams:
     charge_partial_step: bool = static(default=False)
     translational_diffusion: Any = None
     rotational_diffusion: Any = None
+    obstacles: Any = ()
 
     @property
     def stochastic(self) -> bool:
@@ -114,6 +122,7 @@ class EnvParams:
         _checks.integer_at_least("resolution[1] (ny)", self.resolution[1], 2)
         _checks.integer_at_least("n_headings", self.n_headings, 2)
         _checks.integer_at_least("max_steps", self.max_steps, 1)
+        object.__setattr__(self, "obstacles", obstacle_shapes.check(self.obstacles))
         if self.substeps is None:
             substeps = self._resolving_substeps(required=True)
             if self.stochastic:
@@ -143,6 +152,8 @@ class EnvParams:
             lower, upper = np.array([x_min, y_min]), np.array([x_max, y_max])
             _checks.point_in_box("start", self.start, lower, upper)
             _checks.point_in_box("target", self.target, lower, upper)
+            obstacle_shapes.check_outside("start", self.start, self.obstacles)
+            obstacle_shapes.check_outside("target", self.target, self.obstacles)
             start, target = _checks.concrete(self.start), _checks.concrete(self.target)
             radius = _checks.concrete(self.target_radius)
             if start is not None and target is not None and radius is not None:
@@ -333,8 +344,9 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
 
     Returns:
         (obs, state, reward, terminated, truncated, info) where ``terminated`` is true at the
-        target or outside the domain, ``truncated`` is true when ``max_steps`` is reached
-        without termination, and ``info`` holds ``arrived`` and ``left_domain`` (bools) and
+        target, outside the domain or at an obstacle, ``truncated`` is true when
+        ``max_steps`` is reached without termination, and ``info`` holds ``arrived``,
+        ``left_domain`` (true also on hitting an obstacle) and ``hit_obstacle`` (bools) and
         ``arrival_time`` (the exact time the target ball was entered, inf if it was not).
     """
     psi = heading_of(action, params)
@@ -350,7 +362,7 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     heading = dynamics.heading(psi)  # deterministic steps hold it for every substep
 
     def substep(carry, index):
-        position, velocity, arrived, left, fraction, theta = carry
+        position, velocity, arrived, left, crashed, fraction, theta = carry
         done = arrived | left
         if params.stochastic:
             # The orientation moved: the velocity here is not the last end's.
@@ -373,18 +385,29 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
                 params.field, position, heading, params.v0, h, target, params.target_radius,
                 velocity, params.integrator)
         hit = hit & ~done
-        exits = ~done & ~hit & _outside(next_position, params)
+        if params.obstacles:
+            # Whichever the chord meets first, the target ball or an obstacle, ends the path.
+            blocked, block_fraction = obstacle_shapes.first_entry(
+                params.obstacles, position, next_position)
+            blocked = blocked & ~done & ~(hit & (hit_fraction <= block_fraction))
+            hit = hit & ~blocked
+            stop = position + block_fraction * (next_position - position)
+            next_position = jnp.where(blocked, stop, next_position)
+        else:
+            blocked = jnp.bool_(False)
+        exits = ~done & ~hit & ~blocked & _outside(next_position, params)
         # Where the path leaves, it ends on the boundary (not wherever the substep overshot).
         next_position = jnp.where(exits, _exit_point(position, next_position, params),
                                   next_position)
         position = jnp.where(done, position, jnp.where(hit, entry, next_position))
         fraction = jnp.where(hit, (index + hit_fraction) / params.substeps, fraction)
-        return (position, next_velocity, arrived | hit, left | exits, fraction, theta), None
+        return (position, next_velocity, arrived | hit, left | exits | blocked,
+                crashed | blocked, fraction, theta), None
 
     velocity = dynamics.velocity(params.field, state.position, heading, params.v0)
-    initial = (state.position, velocity, jnp.bool_(False), jnp.bool_(False), jnp.float32(1.0),
-               psi)
-    (position, _, arrived, left, fraction, orientation), _ = jax.lax.scan(
+    initial = (state.position, velocity, jnp.bool_(False), jnp.bool_(False), jnp.bool_(False),
+               jnp.float32(1.0), psi)
+    (position, _, arrived, left, crashed, fraction, orientation), _ = jax.lax.scan(
         substep, initial, jnp.arange(params.substeps)
     )
     used = jnp.where(arrived, fraction, 1.0)
@@ -402,7 +425,8 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     )
     info = {
         "arrived": arrived,
-        "left_domain": left,
+        "left_domain": left,  # the domain, or the free space (an obstacle was hit)
+        "hit_obstacle": crashed,
         "arrival_time": jnp.where(arrived, next_state.time, jnp.inf),
         "orientation": orientation,  # at the step's end: psi without rotational noise
     }
@@ -419,7 +443,7 @@ class Trajectory(NamedTuple):
         live: (max_steps,) whether each step belonged to the episode.
         length: number of steps taken.
         arrived: whether the target was reached.
-        left_domain: whether the particle left the domain.
+        left_domain: whether the particle left the domain (or hit an obstacle).
         time: elapsed continuous time at the end (the exact arrival time if it arrived).
         total_reward: sum of the rewards.
     """

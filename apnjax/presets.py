@@ -1,10 +1,14 @@
-"""The paper's eight environments (Table B.1), in one table.
+"""The paper's eight environments (Table B.1), and the worlds beyond it, in one table.
 
 Table B.1 gives k, the grid resolution, the step size and the training length. The paper
 states one geometry (linear flow from (0, 0) to (5, 5)); everything else in ``_TABLE`` marked
 *inferred* was chosen to match Table B.1 (one grid cell = one step size) and the figures.
 The episode limit ``max_steps`` is not given by the paper either (*inferred*: about four
 times the optimal step count).
+
+``WORLDS`` are environments the paper does not have, from the field's other navigation
+studies: a Taylor-Green vortex array to cross, and a cylinder in a stream to get around (an
+obstacle). Their geometry, step and training length are ours, stated in their descriptions.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from apnjax import fields
+from apnjax import fields, obstacles
 from apnjax.env import EnvParams
 
 
@@ -49,6 +53,7 @@ class _Row:
     reward_goal: float = 10.0
     boundary_penalty_multiplier: float = 1.0
     description: str = ""
+    obstacles: tuple = ()
 
 
 _LINEAR_BOX = (-0.15, 5.15, -0.15, 5.15)  # inferred: 53 cells of 0.1 around [0, 5]^2
@@ -105,13 +110,36 @@ _TABLE: dict[str, _Row] = {
 
 PRESETS: tuple[str, ...] = tuple(_TABLE)
 
+_CYLINDER_RADIUS = 0.5
+_WORLDS: dict[str, _Row] = {
+    "taylor-green": _Row(
+        lambda: fields.taylor_green(0.8, 1.0), (30, 30), 0.1, (0.0, 3.0, 0.0, 3.0),
+        (0.25, 0.25), (2.75, 2.75), 120, 100_000, description="Crossing a Taylor-Green "
+        "vortex array, u = U sin(pi x / L) cos(pi y / L), v = -U cos(pi x / L) sin(pi y / L), "
+        "U = 0.8 v0, L = 1: from (0.25, 0.25) to (2.75, 2.75) over nine vortex cells, target "
+        "radius 0.1, cells of 0.1, max_steps 120 (about four times the optimum's 24 steps), "
+        "100,000 training episodes (ours).",
+    ),
+    "cylinder-detour": _Row(
+        lambda: fields.cylinder(0.5, _CYLINDER_RADIUS, (0.0, 0.0)), (60, 40), 0.1,
+        (-3.0, 3.0, -2.0, 2.0), (-2.5, 0.0), (2.5, 0.0), 200, 100_000, description="Potential "
+        "flow past a cylinder (radius 0.5, far-field speed U = 0.5 v0 towards +x) that is also "
+        "a solid obstacle: from (-2.5, 0) upstream to (2.5, 0) straight behind it, so the path "
+        "must go round; the flow is fastest (2U) at the cylinder's flanks. Target radius 0.1, "
+        "cells of 0.1, max_steps 200, 100,000 training episodes (ours).",
+        obstacles=(obstacles.disc((0.0, 0.0), _CYLINDER_RADIUS),),
+    ),
+}
+WORLDS: tuple[str, ...] = tuple(_WORLDS)
+
 
 def preset(name: str) -> Preset:
     """The configuration of one of the paper's environments.
 
     Args:
         name: one of ``PRESETS``: ``linear-I``, ``linear-II``, ``shear-I``, ``shear-II``,
-            ``grf2-I``, ``grf2-II``, ``grf4-I``, ``grf4-II``.
+            ``grf2-I``, ``grf2-II``, ``grf4-I``, ``grf4-II``; or one of ``WORLDS``:
+            ``taylor-green``, ``cylinder-detour``.
 
     Returns:
         A ``Preset`` whose ``env`` is ready for ``apnjax.env.reset``/``step``.
@@ -122,9 +150,10 @@ def preset(name: str) -> Preset:
     Raises:
         ValueError: unknown name.
     """
-    if name not in _TABLE:
-        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
-    row = _TABLE[name]
+    row = _TABLE.get(name) or _WORLDS.get(name)
+    if row is None:
+        raise ValueError(f"unknown preset {name!r}; choose one of "
+                         f"{', '.join(PRESETS + WORLDS)}")
     env = EnvParams(
         field=row.make_field(),
         domain=row.domain,
@@ -136,6 +165,7 @@ def preset(name: str) -> Preset:
         boundary_penalty_multiplier=row.boundary_penalty_multiplier,
         resolution=row.resolution,
         max_steps=row.max_steps,
+        obstacles=row.obstacles,
     )
     return Preset(name, env, row.training_episodes, row.description + _field_facts(env))
 

@@ -37,7 +37,7 @@ def test_the_exported_functions_keep_their_names():
 # modules of its own layer or below.
 LAYERS = (
     ("apnjax._checks", "apnjax._pytree", "apnjax.sharding"),
-    ("apnjax.fields",),
+    ("apnjax.fields", "apnjax.obstacles"),
     ("apnjax.dynamics",),
     ("apnjax.env",),
     ("apnjax.presets", "apnjax.gym", "apnjax.gymnax"),

@@ -62,3 +62,46 @@ def test_grf_descriptions_state_the_force_they_give(name):
     stated = (f"median {np.median(speed):.2f}, max {speed.max():.2f}, above 1 at "
               f"{100 * np.mean(speed > 1):.0f}%")
     assert stated in preset(name).description
+
+
+def test_the_worlds_beyond_the_paper_build_with_their_fields_and_obstacles():
+    from apnjax import WORLDS, obstacles
+
+    assert WORLDS == ("taylor-green", "cylinder-detour") and not set(WORLDS) & set(PRESETS)
+    crossing = preset("taylor-green")
+    assert isinstance(crossing.env.field, fields.TaylorGreenFlow)
+    assert crossing.env.obstacles == () and crossing.training_episodes > 0
+    detour = preset("cylinder-detour").env
+    (cylinder,) = detour.obstacles
+    assert isinstance(cylinder, obstacles.Disc)
+    # The obstacle is the cylinder the flow goes round: no flow through its wall.
+    assert float(cylinder.radius) == float(detour.field.radius)
+    wall = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 13)])
+    wall = 0.5 * wall + np.asarray(cylinder.center)
+    flow = np.asarray(detour.field(wall.astype(np.float32)))
+    np.testing.assert_allclose(np.sum(flow * (wall - cylinder.center), axis=1), 0.0, atol=1e-5)
+    for p in (crossing.env, detour):
+        np.testing.assert_allclose(p.cell_size(), p.dt * p.v0, rtol=1e-5)
+
+
+def test_no_flight_in_the_cylinder_detour_enters_the_cylinder():
+    import jax
+    import jax.numpy as jnp
+
+    params = preset("cylinder-detour").env
+    (cylinder,) = params.obstacles
+    keys = jax.random.split(jax.random.key(0), 64)
+
+    def policy(key, obs):
+        # Random headings biased towards +x, so that many flights run into the cylinder.
+        return jax.random.randint(jax.random.fold_in(key, obs), (), -12, 13) % 60
+
+    def fly(key):
+        return env.rollout(key, params, policy)
+
+    flights = jax.jit(jax.vmap(fly))(keys)
+    inside = np.asarray(cylinder.signed_distance(flights.positions)) < -1e-5
+    assert not inside.any()
+    on_wall = np.abs(np.asarray(cylinder.signed_distance(
+        flights.positions[jnp.arange(64), flights.length]))) < 1e-4
+    assert on_wall.sum() >= 5  # some flights did end on the cylinder

@@ -34,6 +34,7 @@ import scipy.sparse
 from scipy.sparse import csgraph
 
 from apnjax import _checks, dynamics
+from apnjax import obstacles as obstacle_shapes
 from apnjax.env import EnvParams
 from apnjax.fields import Field
 
@@ -130,7 +131,8 @@ def _axis_nodes(low, high, h, name) -> np.ndarray:
     return low + (np.arange(count) + 0.5) * h
 
 
-def lattice(field: Field, domain, spacing, *, v0=1.0, neighbours: int = 8) -> Lattice:
+def lattice(field: Field, domain, spacing, *, v0=1.0, neighbours: int = 8,
+            obstacles=()) -> Lattice:
     """Builds the planning graph over the cell centres of ``domain``.
 
     Args:
@@ -139,6 +141,7 @@ def lattice(field: Field, domain, spacing, *, v0=1.0, neighbours: int = 8) -> La
         spacing: cell size h, or (h_x, h_y); nodes sit at x_min + (i + 1/2) h_x, ...
         v0: self-propulsion speed (> 0).
         neighbours: stencil size, 8 (king moves) or 16 (plus knight moves).
+        obstacles: a tuple of ``apnjax.obstacles``; edges that enter one are left out.
 
     Returns:
         The ``Lattice``.
@@ -170,7 +173,11 @@ def lattice(field: Field, domain, spacing, *, v0=1.0, neighbours: int = 8) -> La
         if not np.all(np.isfinite(f)):
             raise ValueError("field must be finite on the lattice; it returned NaN or inf")
         speed, feasible = speed_along(f, displacement / length, float(v0))
-        speed, feasible = np.asarray(speed), np.asarray(feasible)
+        speed, feasible = np.asarray(speed), np.array(feasible)
+        if obstacles:
+            starts = midpoints - 0.5 * displacement
+            feasible &= ~obstacle_shapes.blocked_segments(obstacles, starts,
+                                                          starts + displacement)
         sources.append(index[source_block].ravel()[feasible])
         targets.append(index[target_block].ravel()[feasible])
         times.append(length / speed[feasible])
@@ -257,9 +264,10 @@ def _steer(field: Field, position: Array, waypoint: Array, v0) -> Array:
 
 
 @functools.partial(jax.jit, static_argnames=("max_steps",))
-def _fly(field, waypoints, normals, n_waypoints, start, v0, dt, target_radius, max_steps):
+def _fly(field, waypoints, normals, n_waypoints, start, v0, dt, target_radius, max_steps,
+         obstacles=()):
     def one_step(carry, _):
-        position, index, time, steps, arrived = carry
+        position, index, time, steps, arrived, crashed = carry
         last = index == n_waypoints - 1
         waypoint = waypoints[index]
         direction = _steer(field, position, waypoint, v0)
@@ -280,16 +288,21 @@ def _fly(field, waypoints, normals, n_waypoints, start, v0, dt, target_radius, m
         point = jnp.where(use_ball, entry, position + fraction * (moved - position))
         hit = crossed | use_ball
         # A waypoint reached inside a step ends that step there: no time is lost or invented.
-        live = ~arrived
-        position = jnp.where(live, jnp.where(hit, point, moved), position)
+        live = ~arrived & ~crashed
+        end = jnp.where(hit, point, moved)
+        if obstacles:
+            crashed = crashed | (live & obstacle_shapes.first_entry(obstacles, position, end)[0])
+            live = live & ~crashed
+        position = jnp.where(live, end, position)
         time = time + jnp.where(live, fraction * dt, 0.0)
         steps = steps + live.astype(jnp.int32)
         index = jnp.where(live & hit & ~last, index + 1, index)
         arrived = arrived | (live & hit & last)
-        return (position, index, time, steps, arrived), position
+        return (position, index, time, steps, arrived, crashed), position
 
-    initial = (start, jnp.int32(0), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False))
-    (_, _, time, steps, arrived), positions = jax.lax.scan(
+    initial = (start, jnp.int32(0), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False),
+               jnp.bool_(False))
+    (_, _, time, steps, arrived, _), positions = jax.lax.scan(
         one_step, initial, None, length=max_steps
     )
     return time, steps, arrived, positions
@@ -300,7 +313,7 @@ def _next_power_of_two(n: int) -> int:
 
 
 def follow(
-    field: Field, waypoints, start, *, v0=1.0, dt, target_radius=0.0, max_time
+    field: Field, waypoints, start, *, v0=1.0, dt, target_radius=0.0, max_time, obstacles=()
 ) -> FollowResult:
     """Flies a polyline in the true field with the dynamics of ``apnjax.dynamics`` (RK4).
 
@@ -319,6 +332,8 @@ def follow(
         dt: integration step (> 0).
         target_radius: radius of the target ball (>= 0; 0 is a point target).
         max_time: the flight gives up after at least this time (arrived false, time inf).
+        obstacles: a tuple of ``apnjax.obstacles``; a step that enters one ends the flight
+            there (arrived false).
 
     Returns:
         A ``FollowResult``.
@@ -340,7 +355,7 @@ def follow(
     normals = segments / np.maximum(np.linalg.norm(segments, axis=-1, keepdims=True), 1e-30)
     time, steps, arrived, positions = _fly(
         field, jnp.asarray(padded), jnp.asarray(normals), jnp.int32(count),
-        jnp.asarray(start), v0, dt, target_radius, max_steps,
+        jnp.asarray(start), v0, dt, target_radius, max_steps, obstacle_shapes.check(obstacles),
     )
     positions = np.concatenate([start[None], np.asarray(positions)[: int(steps)]])
     arrived = bool(arrived)
@@ -360,6 +375,7 @@ def plan(
     target_radius=0.0,
     follow_dt=None,
     max_time_factor: float = 4.0,
+    obstacles=(),
 ) -> PlanResult:
     """Plans the fastest lattice path and flies it in the true field.
 
@@ -380,6 +396,7 @@ def plan(
         follow_dt: integration step of the flight; default a tenth of the time the fastest
             edge speed needs for the smaller cell side.
         max_time_factor: the flight gives up after this many times the planned time.
+        obstacles: a tuple of ``apnjax.obstacles`` the lattice's edges and the flight avoid.
 
     Returns:
         A ``PlanResult``. An unreachable target gives ``reachable=False`` and infinite times.
@@ -400,7 +417,8 @@ def plan(
         _checks.positive("follow_dt", follow_dt)
     _checks.positive("max_time_factor", max_time_factor)
     _checks.target_radius("target_radius", target_radius, point_allowed=True)
-    graph = lattice(field, domain, h, v0=v0, neighbours=neighbours)
+    obstacles = obstacle_shapes.check(obstacles)
+    graph = lattice(field, domain, h, v0=v0, neighbours=neighbours, obstacles=obstacles)
     nodes, planned_time = shortest_path(
         graph, graph.nearest(start), graph.nearest(target), method
     )
@@ -414,7 +432,7 @@ def plan(
     waypoints = np.concatenate([path[1:-1], np.asarray(target, dtype=float)[None]])
     flight = follow(
         field, waypoints, start, v0=v0, dt=follow_dt, target_radius=target_radius,
-        max_time=max_time_factor * max(planned_time, follow_dt),
+        max_time=max_time_factor * max(planned_time, follow_dt), obstacles=obstacles,
     )
     return PlanResult(
         path=path,
@@ -446,8 +464,8 @@ def plan_env(params: EnvParams, *, method: str = "dijkstra", neighbours: int = 8
     """Plans on an environment's observation cells, flying to its target ball.
 
     Args:
-        params: the environment; its field, domain, start, target, target radius and v0 are
-            used, and its cell size is the lattice spacing.
+        params: the environment; its field, domain, start, target, target radius, v0 and
+            obstacles are used, and its cell size is the lattice spacing.
         method: ``"dijkstra"`` or ``"astar"``.
         neighbours: 8 or 16.
 
@@ -458,5 +476,5 @@ def plan_env(params: EnvParams, *, method: str = "dijkstra", neighbours: int = 8
     return plan(
         params.field, params.domain, params.start, params.target,
         _env_cell_size(params), method=method, neighbours=neighbours, v0=params.v0,
-        target_radius=params.target_radius,
+        target_radius=params.target_radius, obstacles=params.obstacles,
     )

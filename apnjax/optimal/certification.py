@@ -30,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from apnjax import _checks
+from apnjax import obstacles as obstacle_shapes
 from apnjax.fields import Field, LinearFlow, ShearFlow
 from apnjax.optimal import flight as flights
 from apnjax.optimal import lattice, transcription
@@ -87,8 +88,12 @@ def _nodes(lower, upper, spacing) -> int:
     return int(np.prod(np.floor((upper - lower) / spacing) + 1))
 
 
-def _check_finite(field, lower, upper, start, spacing) -> None:
+def _check_finite(field, lower, upper, start, spacing, obstacles) -> float:
+    """The largest |f| on the lattice's nodes outside the obstacles (where paths go; inside
+    one the field may be anything, e.g. a cylinder flow's singular centre)."""
     values = lattice.node_values(field, lower, upper, start, spacing)
+    values = values[obstacle_shapes.free_nodes(obstacles, *lattice.lattice_axes(
+        lower, upper, start, spacing))]
     bad = int(np.sum(~np.all(np.isfinite(values), axis=-1)))
     if bad:
         raise ValueError(
@@ -111,6 +116,7 @@ def certified(
     segments: int | None = None,
     hj_grid=201,
     hj_accuracies=("low", "very_high"),
+    obstacles=(),
 ) -> CertifiedSolution:
     """The fastest path from ``start`` into the target ball that is proven by its flight.
 
@@ -132,13 +138,18 @@ def certified(
             spacing of a gridded field along the path; 400 for analytic fields).
         hj_grid: nodes per side of the HJ grid (see ``apnjax.optimal.hj``).
         hj_accuracies: the HJ schemes to run.
+        obstacles: a tuple of ``apnjax.obstacles`` every path must avoid: lattice nodes
+            inside them and edges into them are dropped, the transcription keeps a small
+            clearance, HJ takes them as a state constraint, and a flight that enters one
+            does not arrive. "exact" is skipped (Zermelo's closed form knows no obstacles).
 
     Returns:
         A ``CertifiedSolution``.
 
     Raises:
-        ValueError: bad domain/start/target/radius/v0/methods/spacing, or a field that is
-            NaN or inf at a lattice node.
+        ValueError: bad domain/start/target/radius/v0/methods/spacing, a start or target
+            inside an obstacle, or a field that is NaN or inf at a lattice node.
+        TypeError: ``obstacles`` is not a tuple of obstacles.
     """
     lower, upper = _domain_box(domain)
     _checks.point_in_box("start", start, lower, upper)
@@ -148,13 +159,16 @@ def certified(
     for method in methods:
         _checks.one_of("methods", method, METHODS)
     _checks.integer_at_least("refinements", refinements, 0)
+    obstacles = obstacle_shapes.check(obstacles)
+    obstacle_shapes.check_outside("start", start, obstacles)
+    obstacle_shapes.check_outside("target", target, obstacles)
     start = np.asarray(start, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
     radius, v0 = float(radius), float(v0)
     if spacing is None:
         spacing = _global_spacing(field, lower, upper)
     _checks.positive("spacing", spacing)
-    fastest = _check_finite(field, lower, upper, start, spacing)
+    fastest = _check_finite(field, lower, upper, start, spacing, obstacles)
 
     if np.linalg.norm(start - target) <= radius:
         return CertifiedSolution(0.0, start[None].copy(), np.zeros(0), np.zeros(0), "start",
@@ -181,7 +195,7 @@ def certified(
     def fly_path(path, claimed):
         limit = min(horizon, 2.0 * claimed + 16 * h) if math.isfinite(claimed) else horizon
         return flights.fly_polyline(field, path, lower, upper, target, radius, v0=v0, h=h,
-                                    max_time=limit)
+                                    max_time=limit, obstacles=obstacles)
 
     best_graph = None
     graph_paths: list[np.ndarray] = []
@@ -191,7 +205,8 @@ def certified(
         finest = 0.5 * resolution.spacing if resolution is not None else 0.0
         for level in range(refinements + 1):
             solution = lattice.solve_lattice(field, lower, upper, start, target, radius,
-                                             current, v0=v0, reference=reference, width=width)
+                                             current, v0=v0, reference=reference, width=width,
+                                             obstacles=obstacles)
             # No path on the global lattice: its edges may be too long to pass between
             # spots where the field outruns v0; halve it (down to half a node spacing).
             while (not math.isfinite(solution.time) and reference is None
@@ -200,7 +215,7 @@ def certified(
                 notes.append(f"graph: no lattice path at spacing {current:.4g}; halved")
                 current /= 2.0
                 solution = lattice.solve_lattice(field, lower, upper, start, target, radius,
-                                                 current, v0=v0)
+                                                 current, v0=v0, obstacles=obstacles)
             if not math.isfinite(solution.time):
                 if level == 0:
                     notes.append("graph: no admissible lattice path to the target")
@@ -229,7 +244,7 @@ def certified(
         else:
             for accuracy in hj_accuracies:
                 solution = hj(field, domain, start, target, radius=radius, grid=hj_grid, v0=v0,
-                              accuracy=accuracy, flight_step=h)
+                              accuracy=accuracy, flight_step=h, obstacles=obstacles)
                 name = f"hj {accuracy}"
                 flight = None
                 if solution.reachable and math.isfinite(solution.flown_time):
@@ -268,7 +283,7 @@ def certified(
                     count = int(segments)
                 _checks.integer_at_least("segments", count, 2)
                 optimum = transcription.optimise_path(field, seed, target, radius, v0=v0,
-                                                      segments=count)
+                                                      segments=count, obstacles=obstacles)
                 flight = fly_path(optimum.path, optimum.time) if math.isfinite(optimum.time) \
                     else None
                 flown_time = flight.time if flight is not None else math.inf
@@ -277,7 +292,9 @@ def certified(
             optimum, flight, _ = best_transcription
             record("transcription", optimum.time, flight)
 
-    if "exact" in methods and isinstance(field, (LinearFlow, ShearFlow)):
+    if "exact" in methods and isinstance(field, (LinearFlow, ShearFlow)) and obstacles:
+        notes.append("exact: skipped (Zermelo's closed form knows no obstacles)")
+    elif "exact" in methods and isinstance(field, (LinearFlow, ShearFlow)):
         from apnjax.optimal.zermelo import exact
 
         solution = exact(field, start, target, v0=v0, radius=radius, samples=_EXACT_SAMPLES)

@@ -3,8 +3,8 @@
 A claimed optimum is trusted only when it is flown: the particle integrates
 dr/dt = v0 n + f(r) with ``apnjax.dynamics.rk4_step``, the heading held over each substep,
 substeps short enough to resolve the field (``flight_step``), and the arrival is the first
-entry into the target ball (``apnjax.dynamics.first_entry``). A flight that leaves the domain
-or runs out of time does not arrive.
+entry into the target ball (``apnjax.dynamics.first_entry``). A flight that leaves the domain,
+enters an obstacle or runs out of time does not arrive.
 
     fly_polyline: feedback that keeps the particle on a polyline (a lattice path): the
         heading whose total velocity points along the current segment, plus a cross-track
@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apnjax import dynamics
+from apnjax import obstacles as obstacle_shapes
 from apnjax.baselines.planners import speed_along
 from apnjax.fields import Field
 
@@ -78,8 +79,15 @@ def _outside(r, lower, upper):
     return jnp.any((r < lower) | (r > upper))
 
 
+def _stopped(r, r1, lower, upper, obstacles):
+    """Whether the substep r -> r1 leaves the box or enters an obstacle."""
+    blocked, _ = obstacle_shapes.first_entry(obstacles, r, r1)
+    return _outside(r1, lower, upper) | blocked
+
+
 @functools.partial(jax.jit, static_argnames=("n_steps",))
-def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0, h, n_steps):
+def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0, h, n_steps,
+                  obstacles=()):
     correction = _CORRECTION_SUBSTEPS * h * v0
 
     def control(r, k):
@@ -123,7 +131,7 @@ def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0
         full = live & ~hit & ~passes
         steps = steps + full.astype(jnp.int32)
         partial = partial + jnp.where(live & ~full, entry * h_taken, 0.0)
-        out = _outside(new_r, lower, upper) & ~hit
+        out = _stopped(r, new_r, lower, upper, obstacles) & ~hit
         carry = (
             jnp.where(live, new_r, r),
             jnp.where(live & passes & ~hit, k + 1, k),
@@ -157,13 +165,14 @@ def _finish(start, positions, headings, durations, arrived, time) -> Flight:
 
 
 def fly_polyline(field: Field, waypoints, lower, upper, center, radius: float, *, v0: float,
-                 h: float, max_time: float) -> Flight:
+                 h: float, max_time: float, obstacles=()) -> Flight:
     """Flies the polyline ``waypoints`` (first point: the start) in the true field.
 
     The heading makes the total velocity point along the current segment, corrected towards
     the segment's line when the particle is off it; a segment ends when the particle passes
     the line through its end normal to it (the substep is cut there and integrated anew),
-    except the last, which it follows until it enters the ball.
+    except the last, which it follows until it enters the ball. A substep whose chord
+    enters one of ``obstacles`` ends the flight there (it does not arrive).
 
     Returns:
         A ``Flight``.
@@ -177,15 +186,15 @@ def fly_polyline(field: Field, waypoints, lower, upper, center, radius: float, *
     n_steps = _steps(max_time, h) + _BLOCK * math.ceil(len(waypoints) / _BLOCK)
     positions, headings, durations, steps, partial, arrived = _fly_polyline(
         field, f32(waypoints), jnp.int32(len(waypoints) - 1), f32(lower), f32(upper),
-        f32(center), f32(radius), f32(v0), f32(h), n_steps,
+        f32(center), f32(radius), f32(v0), f32(h), n_steps, tuple(obstacles),
     )
     time = int(steps) * float(np.float32(h)) + float(partial)
     return _finish(waypoints[0], positions, headings, durations, arrived, time)
 
 
-@functools.partial(jax.jit, static_argnames=("substeps", "track"))
+@functools.partial(jax.jit, static_argnames=("substeps",))
 def _fly_headings(field, psi, total_time, start, lower, upper, center, radius, v0, substeps,
-                  track=True):
+                  obstacles=()):
     h = total_time / (psi.shape[0] * substeps)
     directions = dynamics.heading(jnp.repeat(psi, substeps))
 
@@ -194,7 +203,7 @@ def _fly_headings(field, psi, total_time, start, lower, upper, center, radius, v
         r1, _, hit, entry, point = dynamics.move_into_ball(field, r, n, v0, h, center, radius)
         live = ~done
         new_r = jnp.where(hit, point, r1)
-        out = _outside(new_r, lower, upper) & ~hit
+        out = _stopped(r, new_r, lower, upper, obstacles) & ~hit
         carry = (
             jnp.where(live, new_r, r),
             time + jnp.where(live, jnp.where(hit, entry, 1.0), 0.0),
@@ -211,11 +220,12 @@ def _fly_headings(field, psi, total_time, start, lower, upper, center, radius, v
 
 
 def fly_headings(field: Field, psi, total_time: float, start, lower, upper, center,
-                 radius: float, *, v0: float, substeps: int) -> Flight:
+                 radius: float, *, v0: float, substeps: int, obstacles=()) -> Flight:
     """Flies the headings ``psi`` (N,), each held for total_time / N, open loop.
 
     Each interval is integrated in ``substeps`` RK4 substeps; the flight ends at the first
-    entry into the ball (it may arrive before ``total_time``) or when it leaves the domain.
+    entry into the ball (it may arrive before ``total_time``) or when it leaves the domain or
+    enters one of ``obstacles``.
 
     Returns:
         A ``Flight`` (its headings per substep).
@@ -224,7 +234,7 @@ def fly_headings(field: Field, psi, total_time: float, start, lower, upper, cent
     f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
     positions, durations, steps, arrived = _fly_headings(
         field, f32(psi), f32(total_time), f32(start), f32(lower), f32(upper), f32(center),
-        f32(radius), f32(v0), int(substeps),
+        f32(radius), f32(v0), int(substeps), tuple(obstacles),
     )
     h = float(total_time) / (len(psi) * int(substeps))
     headings = np.repeat(psi, int(substeps))

@@ -37,6 +37,7 @@ import numpy as np
 from jax.scipy.ndimage import map_coordinates
 
 from apnjax import _checks, dynamics
+from apnjax import obstacles as obstacle_shapes
 from apnjax.fields import Field
 
 # hj_reachability's schemes by name: spatial order / TVD Runge-Kutta order.
@@ -79,8 +80,11 @@ class HJSolution(NamedTuple):
     y: np.ndarray
 
 
-def _particle_dynamics(field: Field, v0):
-    """dr/dt = f(r) + v0 u, |u| <= 1, as hj_reachability dynamics (control minimises V)."""
+def _particle_dynamics(field: Field, v0, obstacles=()):
+    """dr/dt = f(r) + v0 u, |u| <= 1, as hj_reachability dynamics (control minimises V).
+
+    Inside ``obstacles`` the drift is zero: no path goes there (V is held above zero), and
+    the field there (e.g. a cylinder flow's singular centre) must not set the time step."""
     import hj_reachability
 
     class Particle(hj_reachability.ControlAndDisturbanceAffineDynamics):
@@ -93,6 +97,9 @@ def _particle_dynamics(field: Field, v0):
             )
 
         def open_loop_dynamics(self, state, time):
+            if obstacles:
+                free = obstacle_shapes.signed_distance(obstacles, state) > 0.0
+                return jnp.where(free, field(state), 0.0)
             return field(state)
 
         def control_jacobian(self, state, time):
@@ -105,7 +112,8 @@ def _particle_dynamics(field: Field, v0):
 
 
 @functools.partial(jax.jit, static_argnames=("shape", "accuracy"))
-def _time_to_reach(field, v0, lower, upper, center, radius, start, max_time, shape, accuracy):
+def _time_to_reach(field, v0, lower, upper, center, radius, start, max_time, shape, accuracy,
+                   obstacles=()):
     """Marches the front out of the ball.
 
     Returns the arrival map (nx, ny), the front's outward normal at each node when it
@@ -116,11 +124,16 @@ def _time_to_reach(field, v0, lower, upper, center, radius, start, max_time, sha
     grid = hj_reachability.Grid.from_lattice_parameters_and_boundary_conditions(
         hj_reachability.sets.Box(lower, upper), shape
     )
-    particle = _particle_dynamics(field, v0)
+    particle = _particle_dynamics(field, v0, obstacles)
     settings = hj_reachability.SolverSettings.with_accuracy(
         accuracy, hamiltonian_postprocessor=hj_reachability.solver.backwards_reachable_tube
     )
     values = jnp.linalg.norm(grid.states - center, axis=-1) - radius
+    if obstacles:
+        # A state constraint: V >= -(distance to the nearest obstacle), positive inside one,
+        # so the front never enters an obstacle (reach-avoid).
+        avoid = -obstacle_shapes.signed_distance(obstacles, grid.states)
+        values = jnp.maximum(values, avoid)
     inside = values <= 0
     arrival = jnp.where(inside, 0.0, jnp.inf)
     normal = jnp.where(inside[..., None], grid.grad_values(values), 0.0)
@@ -140,6 +153,8 @@ def _time_to_reach(field, v0, lower, upper, center, radius, start, max_time, sha
     def advance(carry):
         t, values, arrival, normal, start_time, latest = carry
         t1, values1 = settings.time_integrator(settings, particle, grid, t, values, -max_time)
+        if obstacles:
+            values1 = jnp.maximum(values1, avoid)
         arrived = (values > 0) & (values1 <= 0)
         arrival = jnp.where(arrived, crossing_time(t, t1, values, values1), arrival)
         # The front's normal is the optimal heading's opposite; V stays smooth where T
@@ -162,7 +177,8 @@ def _time_to_reach(field, v0, lower, upper, center, radius, start, max_time, sha
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps",))
-def _fly(field, descent, lower, spacing, upper, start, center, radius, v0, h, n_steps):
+def _fly(field, descent, lower, spacing, upper, start, center, radius, v0, h, n_steps,
+         obstacles=()):
     """Flies n = descent(r) / |descent(r)| with RK4 until the ball is entered.
 
     Returns positions (n_steps + 1, 2) held after the end, headings (n_steps,), the number of
@@ -185,6 +201,8 @@ def _fly(field, descent, lower, spacing, upper, start, center, radius, v0, h, n_
         r1, _, hit, fraction, point = dynamics.move_into_ball(field, r, direction, v0, h, center,
                                                               radius)
         outside = jnp.any((r1 < lower) | (r1 > upper))
+        if obstacles:
+            outside = outside | (obstacle_shapes.first_entry(obstacles, r, r1)[0] & ~hit)
         live = ~done
         new_r = jnp.where(hit, point, r1)
         carry = (
@@ -235,6 +253,7 @@ def hj(
     accuracy: str = "very_high",
     max_time: float | None = None,
     flight_step: float | None = None,
+    obstacles=(),
 ) -> HJSolution:
     """The minimum time from ``start`` into the ball around ``target``, for any field.
 
@@ -260,6 +279,9 @@ def hj(
             march (about max_time / (0.75 cell / (v0 + max |f|)) solver steps).
         flight_step: time step of the certificate flight (default: half the time the
             fastest speed on the grid needs to cross one cell).
+        obstacles: a tuple of ``apnjax.obstacles`` the path must avoid: a state constraint
+            on V (the front does not enter them) and the end of a flight that does. Resolve
+            them with a few grid spacings across their narrowest part.
 
     Returns:
         An ``HJSolution``.
@@ -274,6 +296,9 @@ def hj(
     _checks.target_radius("radius", radius)
     _checks.positive("v0", v0)
     _checks.one_of("accuracy", accuracy, ACCURACIES)
+    obstacles = obstacle_shapes.check(obstacles)
+    obstacle_shapes.check_outside("start", start, obstacles)
+    obstacle_shapes.check_outside("target", target, obstacles)
     shape = _grid_shape(grid)
     if max_time is None:
         max_time = _DIAGONALS * float(np.linalg.norm(upper - lower)) / float(v0)
@@ -286,10 +311,11 @@ def hj(
     x = np.linspace(lower[0], upper[0], shape[0])
     y = np.linspace(lower[1], upper[1], shape[1])
     nodes = jnp.asarray(np.stack(np.meshgrid(x, y, indexing="ij"), axis=-1), dtype=jnp.float32)
-    flow = np.asarray(field(nodes))
+    flow = np.asarray(field(nodes))[obstacle_shapes.free_nodes(obstacles, x, y)]
     if not np.all(np.isfinite(flow)):
         bad = int(np.sum(~np.all(np.isfinite(flow), axis=-1)))
-        raise ValueError(f"field must be finite on the grid; it is NaN or inf at {bad} node(s)")
+        raise ValueError(f"field must be finite on the grid outside the obstacles; it is NaN "
+                         f"or inf at {bad} node(s)")
 
     f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
     arrival, normal, start_time = _time_to_reach(
@@ -303,6 +329,7 @@ def hj(
         f32(max_time),
         shape,
         accuracy,
+        obstacles,
     )
     arrival = np.asarray(arrival, dtype=np.float64)
     time = float(start_time)
@@ -330,6 +357,7 @@ def hj(
         f32(v0),
         f32(flight_step),
         n_steps,
+        obstacles,
     )
     steps = int(steps)
     return HJSolution(

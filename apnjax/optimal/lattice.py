@@ -33,6 +33,7 @@ import scipy.ndimage
 import scipy.sparse
 from scipy.sparse import csgraph
 
+from apnjax import obstacles as obstacle_shapes
 from apnjax.baselines.planners import speed_along
 from apnjax.fields import Field
 
@@ -196,12 +197,14 @@ def solve_lattice(
     v0: float = 1.0,
     reference=None,
     width: float = math.inf,
+    obstacles=(),
 ) -> LatticePath:
     """The fastest lattice path from ``start`` into the target ball.
 
     The lattice has ``start`` as a node and spacing ``spacing`` over the box
     [lower, upper]; with ``reference`` (a polyline) it holds only the nodes within
-    ``width`` of it (a corridor for refinement).
+    ``width`` of it (a corridor for refinement). Nodes inside ``obstacles`` and edges that
+    enter one (before they enter the ball) are left out.
 
     Returns:
         A ``LatticePath``.
@@ -213,6 +216,7 @@ def solve_lattice(
     grid_x, grid_y = np.meshgrid(x, y, indexing="ij")
     inside_ball = np.hypot(grid_x - target[0], grid_y - target[1]) <= radius
     mask &= ~inside_ball
+    mask &= obstacle_shapes.free_nodes(obstacles, x, y)
     i0 = int(np.argmin(np.abs(x - start[0])))
     j0 = int(np.argmin(np.abs(y - start[1])))
     mask[i0, j0] = True
@@ -262,6 +266,10 @@ def solve_lattice(
         times[lo: lo + count] = np.asarray(time, dtype=np.float64)[:count]
         feasible[lo: lo + count] = np.asarray(ok)[:count]
         entries[lo: lo + count] = np.asarray(entry, dtype=np.float64)[:count]
+    if obstacles:
+        starts = positions[sources]
+        feasible &= ~obstacle_shapes.blocked_segments(obstacles, starts,
+                                                     starts + entries[:, None] * deltas)
     keep = feasible & (times > 0) & np.isfinite(times)
     hits = keep & (entries < 1.0)
     normal = keep & ~hits & (destinations >= 0)

@@ -25,10 +25,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apnjax import obstacles as obstacle_shapes
 from apnjax.fields import Field
 from apnjax.optimal.gap import resample_path
 
 _PENALTY = 1e3  # weight of the infeasibility penalty (per unit length, in units of 1/v0)
+# The path keeps this many (mean) segment lengths from every obstacle: the chord between two
+# vertices on a curved surface dips in by (segment length)^2 / (8 curvature radius).
+CLEARANCE = 0.05
 _FLOOR = 1e-3  # the smallest discriminant / speed (in units of v0) the smooth cost allows
 
 
@@ -47,8 +51,10 @@ class PathTranscription(NamedTuple):
     iterations: int
 
 
-def _segment_cost(field, a, b, v0, grid_lower, grid_spacing, crossings, pieces):
-    """Smooth time of the segments a -> b with a penalty where no heading keeps to them."""
+def _segment_cost(field, a, b, v0, grid_lower, grid_spacing, crossings, pieces, obstacles=(),
+                  clearance=1.0):
+    """Smooth time of the segments a -> b with a penalty where no heading keeps to them,
+    and where they come closer than ``clearance`` to an obstacle."""
     from apnjax.optimal.lattice import _breaks, _gauss_legendre
 
     delta = b - a
@@ -71,6 +77,9 @@ def _segment_cost(field, a, b, v0, grid_lower, grid_spacing, crossings, pieces):
     violation = jnp.maximum(0.0, (_FLOOR * v0) ** 2 - disc) + jnp.maximum(
         0.0, 2 * _FLOOR * v0 - speed) * v0
     integrand = integrand + _PENALTY * violation / v0**3
+    if obstacles:
+        depth = jnp.maximum(0.0, clearance - obstacle_shapes.signed_distance(obstacles, points))
+        integrand = integrand + _PENALTY * depth / (clearance * v0)
     return length * jnp.sum((hi - lo) * jnp.sum(integrand * weights, axis=-1), axis=-1)
 
 
@@ -82,10 +91,10 @@ def _polyline(offsets, angle, base, normals, center, radius):
 
 @functools.partial(jax.jit, static_argnames=("crossings", "pieces"))
 def _path_cost(x, field, base, normals, center, radius, v0, grid_lower, grid_spacing,
-               crossings, pieces):
+               crossings, pieces, obstacles=(), clearance=1.0):
     path = _polyline(x[:-1], x[-1], base, normals, center, radius)
     return jnp.sum(_segment_cost(field, path[:-1], path[1:], v0, grid_lower, grid_spacing,
-                                 crossings, pieces))
+                                 crossings, pieces, obstacles, clearance))
 
 
 _path_cost_and_grad = jax.jit(jax.value_and_grad(_path_cost),
@@ -99,7 +108,8 @@ def _normals(path: np.ndarray) -> np.ndarray:
 
 
 def optimise_path(field: Field, seed_path, target, radius: float, *, v0: float,
-                  segments: int, rounds: int = 3, iterations: int = 400) -> PathTranscription:
+                  segments: int, rounds: int = 3, iterations: int = 400,
+                  obstacles=()) -> PathTranscription:
     """The fastest polyline near ``seed_path`` (start first, end on the ball's boundary).
 
     The seed is resampled to ``segments`` equal segments; each interior vertex moves along
@@ -107,7 +117,9 @@ def optimise_path(field: Field, seed_path, target, radius: float, *, v0: float,
     of the polyline flown along (the integral of dl / s with the lattice's quadrature: Gauss
     points between node lines), smoothed where a segment is nearly infeasible and penalised
     where it is; it is minimised by L-BFGS (jax gradients), then the optimum is taken as the
-    next round's seed (new normals, new equal segments).
+    next round's seed (new normals, new equal segments). With ``obstacles``, points of the
+    path closer than ``CLEARANCE`` segment lengths to one are penalised, and a path whose
+    segments enter one has time inf.
 
     Returns:
         A ``PathTranscription``; its time is only a claim until flown.
@@ -128,8 +140,9 @@ def optimise_path(field: Field, seed_path, target, radius: float, *, v0: float,
         normals = _normals(path)
         end = path[-1] - center
         x0 = np.concatenate([np.zeros(segments - 1), [math.atan2(end[1], end[0])]])
+        clearance = CLEARANCE * float(np.mean(np.linalg.norm(np.diff(path, axis=0), axis=1)))
         args = (field, f32(path), f32(normals), f32(center), f32(radius), f32(v0),
-                grid_lower, grid_spacing, crossings, 2)
+                grid_lower, grid_spacing, crossings, 2, tuple(obstacles), f32(clearance))
 
         def fun(x, args=args):
             value, grad = _path_cost_and_grad(f32(x), *args)
@@ -144,5 +157,8 @@ def optimise_path(field: Field, seed_path, target, radius: float, *, v0: float,
         path = resample_path(new, segments + 1)
         path[-1] = new[-1]
     time, feasible = edge_times(field, path[:-1], path[1:], v0=v0)
+    if obstacles:
+        blocked, _ = obstacle_shapes.first_entry(tuple(obstacles), f32(path[:-1]), f32(path[1:]))
+        feasible = feasible & ~np.asarray(blocked)
     total = float(np.sum(time)) if np.all(feasible) else math.inf
     return PathTranscription(total, path, total_iterations)
