@@ -17,6 +17,8 @@ Constructors:
     box(lower, upper): an axis-aligned rectangle with corners lower = (x_min, y_min) and
         upper = (x_max, y_max).
     polygon(vertices): a simple polygon, vertices (n >= 3, 2) in either orientation.
+    mask(occupied, x, y): the solid part of a regular grid (e.g. from an image or a CFD
+        mesh): a boolean array over its nodes.
 
 Collisions are judged on the chord of each integrator substep, so a substep that only grazes
 a corner of an obstacle between its two ends, on a curved piece of path, can be missed; the
@@ -25,11 +27,13 @@ error is second order in the substep (the chord's distance from the curve).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.ndimage import map_coordinates
 
 from apnjax import _checks
 from apnjax._pytree import pytree_dataclass
@@ -210,6 +214,57 @@ class Polygon(Obstacle):
         return hit, jnp.where(hit, t, 1.0)
 
 
+# Sphere-tracing iterations of a mask's segment entry, and the bound on how much faster than
+# the true distance the bilinear signed distance may fall along a line (its gradient's norm
+# is at most sqrt(2) where the nodes hold a 1-Lipschitz function).
+_TRACE_STEPS = 48
+_LIPSCHITZ = math.sqrt(2.0)
+
+
+@pytree_dataclass
+class Mask(Obstacle):
+    """The solid region of a regular grid, through its signed distance.
+
+    The nodes hold the signed distance to the boundary between solid and free nodes (half a
+    node spacing from each), and between nodes it is interpolated bilinearly; the obstacle
+    is where that is <= 0. A segment's entry is found by sphere tracing on it, so features
+    thinner than a node spacing may be missed.
+
+    Attributes:
+        distance: (nx, ny) signed distance at the nodes (negative in the solid).
+        lower: (x, y) of node (0, 0).
+        spacing: (hx, hy) node spacings.
+    """
+
+    distance: Any
+    lower: Any
+    spacing: Any
+
+    def _interpolate(self, r: Array) -> Array:
+        index = (jnp.asarray(r) - _as_points(self.lower)) / _as_points(self.spacing)
+        flat = index.reshape(-1, 2)
+        values = map_coordinates(jnp.asarray(self.distance), [flat[:, 0], flat[:, 1]], order=1,
+                                 mode="nearest")
+        return values.reshape(index.shape[:-1])
+
+    def signed_distance(self, r: Array) -> Array:
+        return self._interpolate(r)
+
+    def entry(self, a: Array, b: Array) -> tuple[Array, Array]:
+        chord = b - a
+        length = jnp.maximum(jnp.sqrt(jnp.sum(chord * chord, axis=-1)), 1e-30)
+
+        def march(t, _):
+            d = self._interpolate(a + t[..., None] * chord)
+            return jnp.minimum(t + jnp.maximum(d, 0.0) / (_LIPSCHITZ * length), 1.0), None
+
+        t, _ = jax.lax.scan(march, jnp.zeros(a.shape[:-1], a.dtype), None, length=_TRACE_STEPS)
+        tolerance = 1e-4 * jnp.min(_as_points(self.spacing))
+        hit = (self._interpolate(a + t[..., None] * chord) <= tolerance) & (t < 1.0) \
+            | (self._interpolate(b) <= 0.0)
+        return hit, jnp.where(hit, t, 1.0)
+
+
 def disc(center, radius) -> Disc:
     """A disc of ``radius`` around ``center`` = (x, y)."""
     return Disc(center=center, radius=radius)
@@ -224,6 +279,32 @@ def polygon(vertices) -> Polygon:
     """The simple polygon with ``vertices`` (n >= 3, 2)."""
     return Polygon(vertices=np.asarray(vertices, dtype=np.float64)
                    if _checks.concrete(vertices) is not None else vertices)
+
+
+def mask(occupied, x, y) -> Mask:
+    """The solid nodes ``occupied`` (bool, (len(x), len(y)), "ij" order) of the regular grid
+    with node coordinates ``x`` and ``y`` (increasing, evenly spaced) as one obstacle."""
+    import scipy.ndimage
+
+    occupied = np.asarray(occupied, dtype=bool)
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if x.ndim != 1 or y.ndim != 1 or occupied.shape != (len(x), len(y)):
+        raise ValueError(f"mask occupied must have shape (len(x), len(y)) = ({len(np.ravel(x))}, "
+                         f"{len(np.ravel(y))}), got {occupied.shape}")
+    spacing = []
+    for name, axis in (("x", x), ("y", y)):
+        steps = np.diff(axis)
+        if len(axis) < 2 or not np.all(steps > 0) or not np.allclose(steps, steps[0], rtol=1e-6):
+            raise ValueError(f"mask {name} must be at least 2 increasing, evenly spaced "
+                             "coordinates")
+        spacing.append(float(steps[0]))
+    if not occupied.any():
+        raise ValueError("mask occupied holds no solid node")
+    outside = scipy.ndimage.distance_transform_edt(~occupied, sampling=spacing)
+    inside = scipy.ndimage.distance_transform_edt(occupied, sampling=spacing)
+    half = 0.5 * min(spacing)
+    distance = np.where(occupied, half - inside, outside - half)
+    return Mask(distance=distance, lower=(float(x[0]), float(y[0])), spacing=tuple(spacing))
 
 
 def check(obstacles) -> tuple[Obstacle, ...]:

@@ -8,6 +8,7 @@ seed's gap (a learned time more than 0.5% below a certified optimum would be a d
 simulation), episodes and live agent-steps per second, and seconds.
 
     python benchmarks/train_grf.py [--presets grf4-I grf4-II] [--seeds 20] [--updates 800]
+    python benchmarks/train_grf.py --presets taylor-green cylinder-detour   # any preset/world
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
     python benchmarks/train_grf.py --exploration  # where random and held headings go
 """
@@ -128,7 +129,7 @@ def main() -> None:
     for name in args.presets:
         params = apnjax.preset(name).env
         best = optimal.certified(params.field, params.domain, params.start, params.target,
-                                 radius=float(params.target_radius))
+                                 radius=float(params.target_radius), obstacles=params.obstacles)
         cfg = config.fast(params, n_updates=args.updates, curve_every=20,
                           exploring_starts=args.exploring_starts)
         started = time.perf_counter()

@@ -221,3 +221,50 @@ def test_an_environment_with_obstacles_is_saved_and_read_back():
     assert [type(o) for o in loaded.obstacles] == [ob.Disc, ob.Box, ob.Polygon]
     for got, want in zip(jax.tree.leaves(loaded), jax.tree.leaves(params), strict=True):
         np.testing.assert_array_equal(got, want)
+
+
+def _disc_mask(spacing=0.02):
+    x, y = np.arange(-2.0, 2.0 + 1e-9, spacing), np.arange(-1.5, 1.5 + 1e-9, spacing)
+    grid_x, grid_y = np.meshgrid(x, y, indexing="ij")
+    return ob.mask(np.hypot(grid_x, grid_y) <= DISC, x, y), spacing
+
+
+def test_a_mask_is_its_shape_to_a_node_spacing_and_its_entry_is_its_first_point_inside():
+    mask, spacing = _disc_mask()
+    r = jnp.asarray(POINTS[:, :] * 0.75, jnp.float32)
+    exact = np.hypot(*np.asarray(r).T) - DISC
+    assert np.max(np.abs(np.asarray(mask.signed_distance(r)) - exact)) < spacing
+    a, b = r[:200], r[200:]
+    hit, fraction = mask.entry(a, b)
+    t = np.linspace(0.0, 1.0, 20_001)
+    along = np.asarray(a)[:, None] + t[None, :, None] * np.asarray(b - a)[:, None]
+    inside = np.asarray(mask.signed_distance(jnp.asarray(along, jnp.float32))) <= 0.0
+    expected_hit = inside.any(axis=1)
+    assert expected_hit.sum() > 20 and (~expected_hit).sum() > 20
+    # Sphere tracing stops within its tolerance of the surface: the same first entry up to
+    # grazing chords (less than 2% of them).
+    agree = np.asarray(hit) == expected_hit
+    assert agree.mean() >= 0.98
+    both = agree & expected_hit
+    first = t[np.argmax(inside, axis=1)]
+    lengths = np.linalg.norm(np.asarray(b - a), axis=1)
+    assert np.max(np.abs(np.asarray(fraction) - first)[both] * lengths[both]) < 1e-3
+
+
+def test_a_mask_stops_the_flight_where_the_shape_it_draws_begins():
+    mask, spacing = _disc_mask()
+    params = _corridor(domain=(-2.0, 2.0, -1.5, 1.5), start=(-1.5, 0.0), target=(1.5, 0.0),
+                       obstacles=(mask,))
+    trajectory = _fly_east(params)
+    assert bool(trajectory.left_domain) and not bool(trajectory.arrived)
+    np.testing.assert_allclose(trajectory.positions[-1], [-DISC, 0.0], atol=spacing)
+
+
+def test_bad_masks_are_refused():
+    x, y = np.linspace(0.0, 1.0, 11), np.linspace(0.0, 1.0, 6)
+    with pytest.raises(ValueError, match="shape"):
+        ob.mask(np.ones((6, 11), bool), x, y)
+    with pytest.raises(ValueError, match="evenly spaced"):
+        ob.mask(np.ones((11, 6), bool), x ** 2, y)
+    with pytest.raises(ValueError, match="no solid node"):
+        ob.mask(np.zeros((11, 6), bool), x, y)
