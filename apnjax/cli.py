@@ -257,20 +257,22 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from apnjax import PRESETS
+    from apnjax import PRESETS, WORLDS
     from apnjax.config import RECIPES
+
+    names = PRESETS + WORLDS
 
     parser = argparse.ArgumentParser(prog="apnjax", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command")
 
     demo = commands.add_parser("demo", help="roll out a constant heading in a preset")
-    demo.add_argument("--preset", default="linear-I", choices=PRESETS,
+    demo.add_argument("--preset", default="linear-I", choices=names,
                       help="the preset (default: linear-I)")
     demo.add_argument("--heading", type=float, default=72.0, help="heading in degrees")
     demo.set_defaults(run=_demo)
 
     learn = commands.add_parser("train", help="train seeds of a preset (the default command)")
-    learn.add_argument("preset", nargs="?", default=None, choices=PRESETS,
+    learn.add_argument("preset", nargs="?", default=None, choices=names,
                        help="the preset to train (default: linear-I)")
     learn.add_argument("--recipe", default=None, choices=tuple(RECIPES),
                        help="training recipe: paper (the paper's A2C at its training length) "
@@ -299,7 +301,7 @@ def _parser() -> argparse.ArgumentParser:
 
     best = commands.add_parser("optimal", help="the optimum of a preset or your field "
                                "(exact, or certified by flight)")
-    best.add_argument("preset", nargs="?", default=None, choices=PRESETS,
+    best.add_argument("preset", nargs="?", default=None, choices=names,
                       help="the preset (or give --field)")
     _add_field_options(best)
     best.add_argument("--grid", type=int, nargs="+", default=[201],

@@ -36,7 +36,7 @@ import jax
 import numpy as np
 from flax import serialization
 
-from apnjax.presets import PRESETS
+from apnjax.presets import PRESETS, WORLDS
 from apnjax.sharding import is_key
 
 _FORMAT = "apnjax.TrainResult"
@@ -349,8 +349,9 @@ def result_path(runs_dir, name: str) -> Path:
     Raises:
         ValueError: ``name`` is not a preset.
     """
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    if name not in PRESETS + WORLDS:
+        raise ValueError(f"unknown preset {name!r}; choose one of "
+                         f"{', '.join(PRESETS + WORLDS)}")
     return Path(runs_dir) / name / RESULT_FILE
 
 

@@ -268,3 +268,21 @@ def test_bad_masks_are_refused():
         ob.mask(np.ones((11, 6), bool), x ** 2, y)
     with pytest.raises(ValueError, match="no solid node"):
         ob.mask(np.zeros((11, 6), bool), x, y)
+
+
+def test_the_reference_optimum_of_an_environment_with_obstacles_goes_round_them(monkeypatch):
+    from apnjax.optimal import reference
+
+    seen = {}
+
+    def fake_certified(field, domain, start, target, **options):
+        seen.update(options)
+        return certified(field, domain, start, target, methods=("graph",), refinements=0,
+                         radius=options["radius"], obstacles=options["obstacles"])
+
+    monkeypatch.setattr(reference, "certified", fake_certified)
+    params = _corridor(domain=AROUND["domain"], start=AROUND["start"], target=AROUND["target"],
+                       target_radius=BALL, obstacles=AROUND["obstacles"])
+    judged = reference.optimal_reference(params)  # a linear flow, but not Zermelo's problem
+    assert judged.method == "certified" and seen["obstacles"] == AROUND["obstacles"]
+    assert judged.time >= TANGENT_PATH * (1 - 1e-4)

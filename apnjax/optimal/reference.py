@@ -60,7 +60,8 @@ def convergence_text(reference: Reference) -> str:
 
 def _certified_reference(env: EnvParams, hj_grid: int, prefix: str = "") -> Reference:
     solution = certified(env.field, env.domain, env.start, env.target,
-                         radius=float(env.target_radius), v0=float(env.v0), hj_grid=hj_grid)
+                         radius=float(env.target_radius), v0=float(env.v0), hj_grid=hj_grid,
+                         obstacles=env.obstacles)
     methods = "; ".join(f"{name} {claimed:.4f} / {flown:.4f}"
                         for name, (claimed, flown) in solution.methods.items())
     note = f"{prefix}certified by flight: {solution.time:.4f} ({solution.method or 'none'})"
@@ -76,13 +77,15 @@ def _certified_reference(env: EnvParams, hj_grid: int, prefix: str = "") -> Refe
 def optimal_reference(env: EnvParams, *, hj_grids: Sequence[int] = DEFAULT_HJ_GRIDS) -> Reference:
     """The optimum for an environment's start and target ball.
 
-    Linear and shear flows use ``apnjax.optimal.exact``; every other field (and a shear case
+    Linear and shear flows without obstacles use ``apnjax.optimal.exact``; every other case
+    (obstacles routed round by ``certified``, other fields, and a shear case
     where ``exact`` reports that its scan missed every extremal) uses
     ``apnjax.optimal.certified``, the fastest flown path of a lattice graph, a path
     transcription and HJ (on the finest grid of ``hj_grids``).
 
     Args:
-        env: the environment (its field, domain, start, target, target radius and v0).
+        env: the environment (its field, domain, start, target, target radius, v0 and
+            obstacles).
         hj_grids: HJ nodes per side; the finest (last) is used by ``certified``.
 
     Returns:
@@ -93,7 +96,7 @@ def optimal_reference(env: EnvParams, *, hj_grids: Sequence[int] = DEFAULT_HJ_GR
     """
     if len(hj_grids) == 0:
         raise ValueError("hj_grids must name at least one grid")
-    if has_closed_form(env.field):
+    if has_closed_form(env.field) and not env.obstacles:
         try:
             solution = exact(env.field, env.start, env.target, v0=float(env.v0),
                              radius=float(env.target_radius))
