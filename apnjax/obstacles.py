@@ -332,7 +332,11 @@ def check_outside(name: str, point, obstacles) -> None:
     for obstacle in obstacles:
         if not all(_checks.concrete(leaf) is not None for leaf in jax.tree.leaves(obstacle)):
             continue
-        if bool(obstacle.contains(jnp.asarray(p, dtype=jnp.float32))):
+        # Concrete leaves may be unflattened inside a trace (vmap's in_axes=None): evaluate
+        # on the host, never as traced operations.
+        with jax.ensure_compile_time_eval():
+            inside = bool(obstacle.contains(jnp.asarray(p, dtype=jnp.float32)))
+        if inside:
             raise ValueError(f"{name} = ({p[0]:g}, {p[1]:g}) lies inside the obstacle "
                              f"{obstacle!r}: it must lie outside every obstacle")
 

@@ -2,14 +2,17 @@
 
 Runs a fixed number of steps of many agents under random headings for four presets (an
 analytic flow, the shear flow and a gridded GRF force interpolated with map_coordinates),
-excluding compile time, and prints a table.
+excluding compile time, and prints a table. A preset with obstacles (``cylinder-detour``) is
+timed also without them (the row marked "-"), which is what the collision test costs.
 
     python benchmarks/env_throughput.py [--agents 1000] [--steps 200] [--json out.json]
+    python benchmarks/env_throughput.py --presets cylinder-detour
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -61,11 +64,16 @@ def main() -> None:
     args = parser.parse_args()
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs")
     print(f"{args.agents} agents x {args.steps} steps, best of {args.repeats}")
-    print(f"{'preset':<10} {'field':<12} {'substeps':>8} {'compile s':>10} {'agent-steps/s':>15}"
-          f" {'substeps/s':>14}")
+    print(f"{'preset':<16} {'field':<12} {'obstacles':>9} {'substeps':>8} {'compile s':>10} "
+          f"{'agent-steps/s':>15} {'substeps/s':>14}")
     rows = []
+    cases = []
     for name in args.presets:
         params = apnjax.preset(name).env
+        cases.append((name, params))
+        if params.obstacles:
+            cases.append((name + " -", dataclasses.replace(params, obstacles=())))
+    for name, params in cases:
         run = make_run(params, args.agents, args.steps)
         start = time.perf_counter()
         run(jax.random.key(0)).block_until_ready()
@@ -78,9 +86,10 @@ def main() -> None:
         rate = args.agents * args.steps / best
         field = type(params.field).__name__
         substeps = getattr(params, "substeps", 1)
-        rows.append(dict(preset=name, field=field, substeps=substeps, compile_s=compile_s,
-                         steps_per_s=rate, substeps_per_s=rate * substeps))
-        print(f"{name:<10} {field:<12} {substeps:>8} {compile_s:>10.2f} {rate:>15,.0f}"
+        count = len(params.obstacles)
+        rows.append(dict(preset=name, field=field, obstacles=count, substeps=substeps,
+                         compile_s=compile_s, steps_per_s=rate, substeps_per_s=rate * substeps))
+        print(f"{name:<16} {field:<12} {count:>9} {substeps:>8} {compile_s:>10.2f} {rate:>15,.0f}"
               f" {rate * substeps:>14,.0f}")
     if args.json:
         with open(args.json, "w") as handle:

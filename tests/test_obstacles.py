@@ -134,6 +134,10 @@ def test_obstacles_are_leaves_vmapped_like_the_field():
 
     radii = jnp.array([0.3, 0.5, 0.7])
     np.testing.assert_allclose(jax.jit(jax.vmap(stop))(radii), 2.0 - radii, atol=1e-5)
+    # Concrete obstacles rebuilt inside a trace (in_axes=None flattens and unflattens them).
+    keys = jax.random.split(jax.random.key(0), 4)
+    _, states = jax.jit(lambda k: jax.vmap(env.reset, in_axes=(0, None))(k, params))(keys)
+    np.testing.assert_allclose(states.position, np.tile(params.start, (4, 1)))
 
 
 def test_bad_obstacles_are_refused_with_the_value_named():
