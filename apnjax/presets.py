@@ -117,7 +117,7 @@ _WORLDS: dict[str, _Row] = {
         (0.25, 0.25), (2.75, 2.75), 120, 100_000, description="Crossing a Taylor-Green "
         "vortex array, u = U sin(pi x / L) cos(pi y / L), v = -U cos(pi x / L) sin(pi y / L), "
         "U = 0.8 v0, L = 1: from (0.25, 0.25) to (2.75, 2.75) over nine vortex cells, target "
-        "radius 0.1, cells of 0.1, max_steps 120 (about four times the optimum's 24 steps), "
+        "radius 0.1, cells of 0.1, max_steps 120 (five times the optimum's 24 steps), "
         "100,000 training episodes (ours).",
     ),
     "cylinder-detour": _Row(

@@ -79,8 +79,9 @@ def _outside(r, lower, upper):
     return jnp.any((r < lower) | (r > upper))
 
 
-def _stopped(r, r1, lower, upper, obstacles):
-    """Whether the substep r -> r1 leaves the box or enters an obstacle."""
+def stopped(r, r1, lower, upper, obstacles=()):
+    """Whether the substep r -> r1 ends outside the box [lower, upper] or enters one of
+    ``obstacles``: where every certificate flight stops without arriving."""
     blocked, _ = obstacle_shapes.first_entry(obstacles, r, r1)
     return _outside(r1, lower, upper) | blocked
 
@@ -131,7 +132,7 @@ def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0
         full = live & ~hit & ~passes
         steps = steps + full.astype(jnp.int32)
         partial = partial + jnp.where(live & ~full, entry * h_taken, 0.0)
-        out = _stopped(r, new_r, lower, upper, obstacles) & ~hit
+        out = stopped(r, new_r, lower, upper, obstacles) & ~hit
         carry = (
             jnp.where(live, new_r, r),
             jnp.where(live & passes & ~hit, k + 1, k),
@@ -203,7 +204,7 @@ def _fly_headings(field, psi, total_time, start, lower, upper, center, radius, v
         r1, _, hit, entry, point = dynamics.move_into_ball(field, r, n, v0, h, center, radius)
         live = ~done
         new_r = jnp.where(hit, point, r1)
-        out = _stopped(r, new_r, lower, upper, obstacles) & ~hit
+        out = stopped(r, new_r, lower, upper, obstacles) & ~hit
         carry = (
             jnp.where(live, new_r, r),
             time + jnp.where(live, jnp.where(hit, entry, 1.0), 0.0),

@@ -39,6 +39,7 @@ from jax.scipy.ndimage import map_coordinates
 from apnjax import _checks, dynamics
 from apnjax import obstacles as obstacle_shapes
 from apnjax.fields import Field
+from apnjax.optimal import flight as flights
 
 # hj_reachability's schemes by name: spatial order / TVD Runge-Kutta order.
 ACCURACIES = ("low", "medium", "high", "very_high")
@@ -200,9 +201,7 @@ def _fly(field, descent, lower, spacing, upper, start, center, radius, v0, h, n_
         direction = feedback(r)
         r1, _, hit, fraction, point = dynamics.move_into_ball(field, r, direction, v0, h, center,
                                                               radius)
-        outside = jnp.any((r1 < lower) | (r1 > upper))
-        if obstacles:
-            outside = outside | (obstacle_shapes.first_entry(obstacles, r, r1)[0] & ~hit)
+        outside = flights.stopped(r, r1, lower, upper, obstacles)
         live = ~done
         new_r = jnp.where(hit, point, r1)
         carry = (

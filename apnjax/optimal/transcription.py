@@ -158,7 +158,6 @@ def optimise_path(field: Field, seed_path, target, radius: float, *, v0: float,
         path[-1] = new[-1]
     time, feasible = edge_times(field, path[:-1], path[1:], v0=v0)
     if obstacles:
-        blocked, _ = obstacle_shapes.first_entry(tuple(obstacles), f32(path[:-1]), f32(path[1:]))
-        feasible = feasible & ~np.asarray(blocked)
+        feasible = feasible & ~obstacle_shapes.blocked_segments(obstacles, path[:-1], path[1:])
     total = float(np.sum(time)) if np.all(feasible) else math.inf
     return PathTranscription(total, path, total_iterations)
