@@ -1,8 +1,9 @@
-"""The equation of motion dr/dt = v0 n(psi) + f(r), its integrators and exact target arrival.
+"""The equation of motion dr/dt = v0 n(psi) + f(r, t), its integrators and exact arrival.
 
 This is the single definition of the dynamics: the environment, the optimal-path solvers and
 the classical baselines all integrate through it. All functions are pure and work on one
-particle; ``vmap`` them for many.
+particle; ``vmap`` them for many. Each takes the time ``t`` at the start of the step (default
+0), which only unsteady fields read: for a steady field it is dead code.
 """
 
 from __future__ import annotations
@@ -34,40 +35,48 @@ def heading(psi: Array) -> Array:
     return jnp.stack([jnp.cos(psi), jnp.sin(psi)], axis=-1)
 
 
-def velocity(field: Field, r: Array, direction: Array, v0) -> Array:
-    """The particle velocity dr/dt = v0 n + f(r).
+def drift(field: Field, r: Array, t=0.0) -> Array:
+    """The field's part of the velocity, f(r, t); a steady field is called without ``t``
+    (so that fields written as ``__call__(self, r)`` keep working)."""
+    return field(r) if field.steady else field(r, t)
+
+
+def velocity(field: Field, r: Array, direction: Array, v0, t=0.0) -> Array:
+    """The particle velocity dr/dt = v0 n + f(r, t).
 
     Args:
         field: the external field.
         r: position, shape (2,).
         direction: unit heading vector n, shape (2,).
         v0: self-propulsion speed.
+        t: the time (read by unsteady fields only).
 
     Returns:
         The velocity, shape (2,).
     """
-    return v0 * direction + field(r)
+    return v0 * direction + drift(field, r, t)
 
 
-def euler_step(field: Field, r: Array, direction: Array, v0, h, k1=None) -> Array:
-    """One explicit Euler step of length ``h`` at constant heading.
+def euler_step(field: Field, r: Array, direction: Array, v0, h, k1=None, t=0.0) -> Array:
+    """One explicit Euler step of length ``h`` from time ``t`` at constant heading.
 
     ``k1``, the velocity at ``r``, may be passed when the caller already has it.
     """
-    k1 = velocity(field, r, direction, v0) if k1 is None else k1
+    k1 = velocity(field, r, direction, v0, t) if k1 is None else k1
     return r + h * k1
 
 
-def rk4_step(field: Field, r: Array, direction: Array, v0, h, k1=None) -> Array:
-    """One classical fourth-order Runge-Kutta step of length ``h`` at constant heading.
+def rk4_step(field: Field, r: Array, direction: Array, v0, h, k1=None, t=0.0) -> Array:
+    """One classical fourth-order Runge-Kutta step of length ``h`` from time ``t`` at
+    constant heading.
 
-    ``k1``, the velocity at ``r``, may be passed when the caller already has it (a chain of
-    substeps reuses the end velocity of one as the start of the next).
+    ``k1``, the velocity at ``r`` and ``t``, may be passed when the caller already has it (a
+    chain of substeps reuses the end velocity of one as the start of the next).
     """
-    k1 = velocity(field, r, direction, v0) if k1 is None else k1
-    k2 = velocity(field, r + 0.5 * h * k1, direction, v0)
-    k3 = velocity(field, r + 0.5 * h * k2, direction, v0)
-    k4 = velocity(field, r + h * k3, direction, v0)
+    k1 = velocity(field, r, direction, v0, t) if k1 is None else k1
+    k2 = velocity(field, r + 0.5 * h * k1, direction, v0, t + 0.5 * h)
+    k3 = velocity(field, r + 0.5 * h * k2, direction, v0, t + 0.5 * h)
+    k4 = velocity(field, r + h * k3, direction, v0, t + h)
     return r + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
@@ -210,7 +219,8 @@ class BallMove(NamedTuple):
 
 
 def move_into_ball(field: Field, r: Array, direction: Array, v0, h, center: Array, radius,
-                   start_velocity: Array | None = None, scheme: str = "rk4") -> BallMove:
+                   start_velocity: Array | None = None, scheme: str = "rk4",
+                   t=0.0) -> BallMove:
     """One step of heading ``direction`` from ``r`` and its first entry into a ball.
 
     The one kernel every flight in apnjax uses (the environment, HJ's feedback flight, the
@@ -223,14 +233,15 @@ def move_into_ball(field: Field, r: Array, direction: Array, v0, h, center: Arra
         center, radius: the ball.
         start_velocity: dr/dt at ``r`` if already known (saves one field evaluation).
         scheme: the integrator, ``"rk4"`` or ``"euler"``.
+        t: the time at ``r`` (read by unsteady fields only).
 
     Returns:
-        A ``BallMove``.
+        A ``BallMove`` (its ``end_velocity`` at time t + h).
     """
     if start_velocity is None:
-        start_velocity = velocity(field, r, direction, v0)
-    end = integrator(scheme)(field, r, direction, v0, h, start_velocity)
-    end_velocity = velocity(field, end, direction, v0)
+        start_velocity = velocity(field, r, direction, v0, t)
+    end = integrator(scheme)(field, r, direction, v0, h, start_velocity, t)
+    end_velocity = velocity(field, end, direction, v0, t + h)
     velocities = (start_velocity, end_velocity) if scheme == "rk4" else None
     hit, fraction, entry = first_entry(r, end, center, radius, velocities, h)
     return BallMove(end, end_velocity, hit, fraction, entry)

@@ -31,7 +31,7 @@ import numpy as np
 from apnjax import _checks, dynamics
 from apnjax import obstacles as obstacle_shapes
 from apnjax._pytree import pytree_dataclass, static
-from apnjax.fields import Field, GridField
+from apnjax.fields import Field, GridField, GridSeries
 
 Array = jax.Array
 
@@ -163,6 +163,7 @@ class EnvParams:
                         f"around {tuple(target)}): it must lie outside"
                     )
 
+        self._check_time_range()
         resolving = self._resolving_substeps(required=False)
         if resolving is not None and self.substeps < resolving and self.integrator == "rk4":
             warnings.warn(
@@ -173,6 +174,20 @@ class EnvParams:
                 "apnjax.env.integration_error(params).",
                 UnresolvedFieldWarning,
                 stacklevel=3,
+            )
+
+    def _check_time_range(self) -> None:
+        """An unsteady field known for a limited time (a snapshot series) must cover the
+        whole episode, [0, max_steps * dt]."""
+        window, dt = self.field.time_range(), _checks.concrete(self.dt)
+        if window is None or dt is None:
+            return
+        horizon = self.max_steps * float(np.max(dt))
+        if window[0] > 0.0 or window[1] < horizon:
+            raise ValueError(
+                f"the field is known for t in [{window[0]:g}, {window[1]:g}] but an episode "
+                f"runs over [0, max_steps * dt] = [0, {horizon:g}]: give snapshots over the "
+                "whole episode, or fewer max_steps"
             )
 
     def _resolving_substeps(self, required: bool) -> int | None:
@@ -234,7 +249,7 @@ class UnresolvedFieldWarning(UserWarning):
 
 def _is_smooth(field: Field) -> bool:
     """Whether ``field`` is analytic (no grid) and its substeps need no concrete values."""
-    return not isinstance(field, GridField)
+    return not isinstance(field, (GridField, GridSeries))
 
 
 class EnvState(NamedTuple):
@@ -364,13 +379,15 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     def substep(carry, index):
         position, velocity, arrived, left, crashed, fraction, theta = carry
         done = arrived | left
+        time = state.time + index * h  # read by unsteady fields only
         if params.stochastic:
             # The orientation moved: the velocity here is not the last end's.
             direction = dynamics.heading(theta)
-            velocity = dynamics.velocity(params.field, position, direction, params.v0)
+            velocity = dynamics.velocity(params.field, position, direction, params.v0, time)
             drift_end = dynamics.integrator(params.integrator)(
-                params.field, position, direction, params.v0, h, velocity)
-            next_velocity = dynamics.velocity(params.field, drift_end, direction, params.v0)
+                params.field, position, direction, params.v0, h, velocity, time)
+            next_velocity = dynamics.velocity(params.field, drift_end, direction, params.v0,
+                                              time + h)
             noise = jax.random.normal(jax.random.fold_in(key, index), (3,))
             next_position = drift_end + kick_t * noise[:2]
             # Arrival is judged on the Hermite curve through the substep's (noisy) ends, the
@@ -383,7 +400,7 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
             # The end velocity serves twice: for the in-step arrival and as the next k1.
             next_position, next_velocity, hit, hit_fraction, entry = dynamics.move_into_ball(
                 params.field, position, heading, params.v0, h, target, params.target_radius,
-                velocity, params.integrator)
+                velocity, params.integrator, time)
         hit = hit & ~done
         if params.obstacles:
             # Whichever the chord meets first, the target ball or an obstacle, ends the path.
@@ -404,7 +421,7 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
         return (position, next_velocity, arrived | hit, left | exits | blocked,
                 crashed | blocked, fraction, theta), None
 
-    velocity = dynamics.velocity(params.field, state.position, heading, params.v0)
+    velocity = dynamics.velocity(params.field, state.position, heading, params.v0, state.time)
     initial = (state.position, velocity, jnp.bool_(False), jnp.bool_(False), jnp.bool_(False),
                jnp.float32(1.0), psi)
     (position, _, arrived, left, crashed, fraction, orientation), _ = jax.lax.scan(

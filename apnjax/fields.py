@@ -1,6 +1,7 @@
-"""External fields f(r): the flow or force that carries the particle, dr/dt = v0 n + f(r).
+"""External fields f(r, t): the flow or force that carries the particle, dr/dt = v0 n + f.
 
-A field is a frozen dataclass registered as a JAX pytree and called as ``field(r)``. Its
+A field is a frozen dataclass registered as a JAX pytree and called as ``field(r)``, or
+``field(r, t)`` for an unsteady one (``field.steady`` is false; steady fields ignore t). Its
 numbers (the strength ``k``, gridded values) are pytree leaves, so a field passes through
 ``jit`` and ``vmap`` like any array and ``k`` can be swept with ``vmap``; what fixes shapes or
 code paths (a user's function, periodicity) is static.
@@ -14,16 +15,19 @@ Constructors:
     taylor_green(speed, cell): the Taylor-Green vortex array.
     lamb_oseen(circulation, core_radius, center): a Lamb-Oseen vortex.
     cylinder(speed, radius, center): potential flow past a cylinder.
+    double_gyre(A, epsilon, omega): the unsteady double gyre.
     grf(alpha, k, seed): the force -k grad U of a Gaussian random potential U.
-    from_grid(fx, fy, x, y): a field sampled on a regular grid (PIV or CFD data).
+    from_grid(fx, fy, x, y, t=None): a field sampled on a regular grid (PIV or CFD data),
+        steady or a series of snapshots at times t.
     from_potential(U, x, y): the force -k grad U of a potential sampled on a regular grid.
-    from_callable(fn, params): any jittable function of r (and of a parameter pytree).
+    from_callable(fn, params): any jittable function of r (and of the time, and of a
+        parameter pytree).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -40,10 +44,22 @@ GRADIENT_UNITS = ("length", "node")
 
 
 class Field:
-    """Base class of all fields: ``field(r)`` returns f(r) with the shape of ``r``."""
+    """Base class of all fields: ``field(r, t=0.0)`` returns f(r, t) with the shape of ``r``.
 
-    def __call__(self, r: Array) -> Array:
+    A steady field (``steady`` true, the default) ignores ``t``, so that integrating it costs
+    nothing for the time (the time is dead code that ``jit`` removes). An unsteady field
+    reads it; ``t`` is the time since the episode (or path) started.
+    """
+
+    steady: ClassVar[bool] = True
+
+    def __call__(self, r: Array, t=0.0) -> Array:
         raise NotImplementedError
+
+    def time_range(self) -> tuple[float, float] | None:
+        """The times the field is defined for: (t_first, t_last) of a gridded time series,
+        None where every time is (analytic fields, steady fields)."""
+        return None
 
     def resolution(self) -> Resolution | None:
         """The scale on which the field varies, for choosing integration steps.
@@ -82,7 +98,7 @@ class LinearFlow(Field):
 
     k: Any
 
-    def __call__(self, r: Array) -> Array:
+    def __call__(self, r: Array, t=0.0) -> Array:
         r = jnp.asarray(r)
         return _components(self.k * r[..., 0], jnp.zeros_like(r[..., 1]))
 
@@ -97,7 +113,7 @@ class ShearFlow(Field):
 
     k: Any
 
-    def __call__(self, r: Array) -> Array:
+    def __call__(self, r: Array, t=0.0) -> Array:
         r = jnp.asarray(r)
         return _components(self.k * (1.0 - r[..., 1] ** 2), jnp.zeros_like(r[..., 0]))
 
@@ -115,7 +131,7 @@ class TaylorGreenFlow(Field):
     speed: Any
     cell: Any
 
-    def __call__(self, r: Array) -> Array:
+    def __call__(self, r: Array, t=0.0) -> Array:
         r = jnp.asarray(r)
         phase_x, phase_y = jnp.pi * r[..., 0] / self.cell, jnp.pi * r[..., 1] / self.cell
         return _components(self.speed * jnp.sin(phase_x) * jnp.cos(phase_y),
@@ -138,7 +154,7 @@ class LambOseenVortex(Field):
     core_radius: Any
     center: Any
 
-    def __call__(self, r: Array) -> Array:
+    def __call__(self, r: Array, t=0.0) -> Array:
         offset = jnp.asarray(r) - jnp.asarray(self.center)
         squared = jnp.sum(offset**2, axis=-1)
         # Gamma (1 - e^{-s}) / (2 pi s) with s = rho^2 / a^2, written to stay finite at rho = 0.
@@ -165,7 +181,7 @@ class CylinderFlow(Field):
     radius: Any
     center: Any
 
-    def __call__(self, r: Array) -> Array:
+    def __call__(self, r: Array, t=0.0) -> Array:
         offset = jnp.asarray(r) - jnp.asarray(self.center)
         x, y = offset[..., 0], offset[..., 1]
         squared = jnp.maximum(x**2 + y**2, 1e-30)
@@ -248,7 +264,7 @@ class GridField(Field):
             grid, [coordinates[..., 0], coordinates[..., 1]], order=1, mode=mode
         )
 
-    def __call__(self, r: Array) -> Array:
+    def __call__(self, r: Array, t=0.0) -> Array:
         r = jnp.asarray(r)
         values = jnp.asarray(self.values)
         return self.k * _components(
@@ -268,22 +284,170 @@ class CallableField(Field):
 
     Attributes:
         fn: ``fn(r)`` or, when ``params`` is not None, ``fn(r, params)``, taking one position
-            of shape (2,) and returning f(r) of shape (2,). Static: a new function compiles anew.
+            of shape (2,) and returning f(r) of shape (2,); with ``time_dependent``,
+            ``fn(r, t)`` or ``fn(r, t, params)``. Static: a new function compiles anew.
         params: a pytree of parameters (vmappable, e.g. a strength to sweep), or None.
+        time_dependent: whether ``fn`` takes the time (static).
     """
 
     fn: Callable = static()
     params: Any = None
+    time_dependent: bool = static(default=False)
 
-    def _single(self, r: Array) -> Array:
-        return self.fn(r) if self.params is None else self.fn(r, self.params)
+    @property
+    def steady(self) -> bool:
+        return not self.time_dependent
 
-    def __call__(self, r: Array) -> Array:
+    def _single(self, r: Array, t=0.0) -> Array:
+        arguments = (r, t) if self.time_dependent else (r,)
+        if self.params is not None:
+            arguments += (self.params,)
+        return self.fn(*arguments)
+
+    def __call__(self, r: Array, t=0.0) -> Array:
         r = jnp.asarray(r)
         if r.ndim == 1:
-            return self._single(r)
+            return self._single(r, t)
         flat = r.reshape(-1, 2)
-        return jax.vmap(self._single)(flat).reshape(r.shape)
+        return jax.vmap(self._single, in_axes=(0, None))(flat, t).reshape(r.shape)
+
+
+@pytree_dataclass
+class DoubleGyreFlow(Field):
+    """The periodically forced double gyre (Shadden, Lekien & Marsden 2005) on [0, 2] x [0, 1]:
+    the stream function psi = A sin(pi g(x, t)) sin(pi y) with
+    g = epsilon sin(omega t) x^2 + (1 - 2 epsilon sin(omega t)) x, u = -dpsi/dy, v = dpsi/dx.
+    Two counter-rotating gyres whose dividing line x = 1 + epsilon sin(omega t) sways.
+
+    Attributes:
+        amplitude: A, the velocity scale (the largest speed is pi A at epsilon = 0).
+        epsilon: the sway's amplitude.
+        omega: its angular frequency.
+    """
+
+    steady: ClassVar[bool] = False
+
+    amplitude: Any
+    epsilon: Any
+    omega: Any
+
+    def __call__(self, r: Array, t=0.0) -> Array:
+        r = jnp.asarray(r)
+        x, y = r[..., 0], r[..., 1]
+        a = self.epsilon * jnp.sin(self.omega * t)
+        g = a * x**2 + (1.0 - 2.0 * a) * x
+        dg_dx = 2.0 * a * x + 1.0 - 2.0 * a
+        swirl = jnp.pi * self.amplitude
+        return _components(-swirl * jnp.sin(jnp.pi * g) * jnp.cos(jnp.pi * y),
+                           swirl * jnp.cos(jnp.pi * g) * jnp.sin(jnp.pi * y) * dg_dx)
+
+
+@pytree_dataclass
+class GridSeries(Field):
+    """A field known at the nodes of a regular grid at a sequence of times (CFD snapshots),
+    interpolated linearly in time and bilinearly in space.
+
+    Between snapshots the value is the linear blend of the two around ``t``; before the first
+    and after the last it holds the nearest snapshot when ``t`` is traced, and a concrete
+    ``t`` outside ``time_range()`` is a ``ValueError`` (environments and solvers check their
+    horizon against it before tracing).
+
+    Attributes:
+        values: array (nt, 2, nx, ny): ``values[n]`` is the snapshot at ``times[n]``, laid out
+            as ``GridField.values``.
+        times: array (nt,), strictly increasing.
+        lower, spacing, k, periodic: as ``GridField`` (periodic in space only).
+    """
+
+    steady: ClassVar[bool] = False
+
+    values: Any
+    times: Any
+    lower: Any
+    spacing: Any
+    k: Any = 1.0
+    periodic: bool = static(default=False)
+
+    def __post_init__(self):
+        values, times = _checks.concrete(self.values), _checks.concrete(self.times)
+        if values is not None:
+            if values.ndim != 4 or values.shape[1] != 2 or min(values.shape[2:]) < 2:
+                raise ValueError("GridSeries.values must have shape (nt, 2, nx, ny) with "
+                                 f"nx, ny >= 2, got {values.shape}")
+            _checks.finite("GridSeries.values", values)
+        if times is not None:
+            _check_times(times, None if values is None else values.shape[0])
+        _checks.positive("GridSeries.spacing", self.spacing)
+        _checks.finite("GridSeries.lower", self.lower)
+        _checks.finite("GridSeries.k", self.k)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """The number of nodes (nx, ny) of one snapshot."""
+        return tuple(np.shape(self.values)[2:])
+
+    def time_range(self) -> tuple[float, float] | None:
+        times = _checks.concrete(self.times)
+        return None if times is None else (float(times[0]), float(times[-1]))
+
+    def resolution(self) -> Resolution | None:
+        """The node spacing and the largest |f| over all snapshots (None if traced)."""
+        values, spacing, k = (_checks.concrete(v) for v in (self.values, self.spacing, self.k))
+        if values is None or spacing is None or k is None:
+            return None
+        magnitude = np.hypot(values[:, 0].astype(np.float64), values[:, 1].astype(np.float64))
+        return Resolution(
+            spacing=float(np.min(spacing)), max_speed=float(np.max(np.abs(k)) * magnitude.max())
+        )
+
+    def node_coordinates(self) -> tuple[Array, Array]:
+        """Returns the 1-D node coordinates (x of shape (nx,), y of shape (ny,))."""
+        nx, ny = self.shape
+        lower, spacing = jnp.asarray(self.lower), jnp.asarray(self.spacing)
+        return lower[0] + spacing[0] * jnp.arange(nx), lower[1] + spacing[1] * jnp.arange(ny)
+
+    def _time_coordinate(self, t) -> Array:
+        """The fractional snapshot index of time t, clipped to the series."""
+        times = jnp.asarray(self.times)
+        t = jnp.clip(jnp.asarray(t, times.dtype), times[0], times[-1])
+        before = jnp.clip(jnp.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
+        blend = (t - times[before]) / (times[before + 1] - times[before])
+        return before + jnp.clip(blend, 0.0, 1.0)
+
+    def __call__(self, r: Array, t=0.0) -> Array:
+        concrete_t, window = _checks.concrete(t), self.time_range()
+        if concrete_t is not None and window is not None:
+            low, high = float(np.min(concrete_t)), float(np.max(concrete_t))
+            if low < window[0] or high > window[1]:
+                raise ValueError(f"t = {low if low < window[0] else high:g} lies outside the "
+                                 f"series' times [{window[0]:g}, {window[1]:g}]")
+        r = jnp.asarray(r)
+        values = jnp.asarray(self.values)
+        coordinates = (r - jnp.asarray(self.lower)) / jnp.asarray(self.spacing)
+        frame = jnp.broadcast_to(self._time_coordinate(t), coordinates.shape[:-1])
+        # Trilinear in (snapshot, x, y) is linear in time times bilinear in space; the time
+        # coordinate is clipped into the series, so "wrap" only ever wraps space.
+        mode = "wrap" if self.periodic else "nearest"
+
+        def component(grid):
+            return map_coordinates(grid, [frame, coordinates[..., 0], coordinates[..., 1]],
+                                   order=1, mode=mode)
+
+        return self.k * _components(component(values[:, 0]), component(values[:, 1]))
+
+
+def _check_times(times, count) -> None:
+    times = np.asarray(times, dtype=np.float64)
+    if times.ndim != 1 or times.size < 2:
+        raise ValueError(f"t must be a 1-D array of at least 2 snapshot times, got shape "
+                         f"{times.shape}")
+    _checks.finite("t", times)
+    if not np.all(np.diff(times) > 0):
+        where = int(np.argmin(np.diff(times)))
+        raise ValueError(f"t must be strictly increasing; t[{where + 1}] = {times[where + 1]:g} "
+                         f"follows t[{where}] = {times[where]:g}")
+    if count is not None and count != times.size:
+        raise ValueError(f"t has {times.size} times but the data {count} snapshots")
 
 
 def linear(k: float) -> LinearFlow:
@@ -361,6 +525,30 @@ def cylinder(speed: float, radius: float, center=(0.0, 0.0)) -> CylinderFlow:
     return CylinderFlow(speed=speed, radius=radius, center=_point("center", center))
 
 
+# The name the field's peers use for a single vortex.
+vortex = lamb_oseen
+
+
+def double_gyre(A: float = 0.1, epsilon: float = 0.25, omega: float = 2 * np.pi / 10
+                ) -> DoubleGyreFlow:
+    """The time-periodic double gyre of Shadden et al. (2005), the classic unsteady flow.
+
+    Defined on [0, 2] x [0, 1] (its walls are streamlines); the defaults are Shadden's.
+
+    Args:
+        A: velocity amplitude (any real number; the largest speed is about pi A).
+        epsilon: amplitude of the dividing line's sway (>= 0; 0 is the steady double gyre).
+        omega: angular frequency of the sway (any real number).
+
+    Returns:
+        A ``DoubleGyreFlow`` (unsteady: call it as ``field(r, t)``).
+    """
+    _checks.finite("A", A)
+    _checks.non_negative("epsilon", epsilon)
+    _checks.finite("omega", omega)
+    return DoubleGyreFlow(amplitude=A, epsilon=epsilon, omega=omega)
+
+
 def _point(name: str, value) -> tuple[float, float]:
     point = np.asarray(value, dtype=np.float64)
     if point.shape != (2,):
@@ -401,34 +589,51 @@ def _grid_arrays(names, arrays, x, y) -> list[np.ndarray]:
     return out
 
 
-def from_grid(fx, fy, x, y, *, k: float = 1.0, periodic: bool = False) -> GridField:
-    """A field sampled on a regular grid, e.g. PIV or CFD velocity data.
+def from_grid(fx, fy, x, y, *, t=None, k: float = 1.0, periodic: bool = False
+              ) -> GridField | GridSeries:
+    """A field sampled on a regular grid, e.g. PIV or CFD velocity data, steady or a time
+    series of snapshots.
 
     Args:
-        fx: array (len(x), len(y)) of f_x at the nodes, indexed [i_x, i_y].
-        fy: array (len(x), len(y)) of f_y at the nodes.
+        fx: array (len(x), len(y)) of f_x at the nodes, indexed [i_x, i_y]; with ``t``, an
+            array (len(t), len(x), len(y)) of snapshots.
+        fy: f_y, shaped like ``fx``.
         x: 1-D increasing, uniformly spaced node coordinates along x (at least 2).
         y: 1-D increasing, uniformly spaced node coordinates along y (at least 2).
+        t: optional 1-D strictly increasing snapshot times (at least 2; any spacing).
         k: factor multiplying the data (vmappable).
-        periodic: treat the data as one period of a periodic field (then the node after the
-            last one is the first one again).
+        periodic: treat the data as one period of a periodic field in space (then the node
+            after the last one is the first one again).
 
     Returns:
-        A ``GridField`` interpolating the data bilinearly.
+        A ``GridField`` interpolating the data bilinearly, or with ``t`` a ``GridSeries``
+        interpolating linearly in time as well.
 
     Raises:
-        ValueError: mismatched shapes, non-uniform coordinates, or NaN/inf in the data.
+        ValueError: mismatched shapes, non-uniform coordinates, times not increasing, or
+            NaN/inf in the data.
     """
     x, y = _node_axes(x, y)
-    fx, fy = _grid_arrays(("fx", "fy"), (fx, fy), x, y)
     _checks.finite("k", k)
-    return GridField(
-        values=jnp.asarray(np.stack([fx, fy]), dtype=jnp.float32),
-        lower=jnp.asarray([x[0], y[0]], dtype=jnp.float32),
-        spacing=jnp.asarray([x[1] - x[0], y[1] - y[0]], dtype=jnp.float32),
-        k=k,
-        periodic=periodic,
-    )
+    lower = jnp.asarray([x[0], y[0]], dtype=jnp.float32)
+    spacing = jnp.asarray([x[1] - x[0], y[1] - y[0]], dtype=jnp.float32)
+    if t is None:
+        fx, fy = _grid_arrays(("fx", "fy"), (fx, fy), x, y)
+        return GridField(values=jnp.asarray(np.stack([fx, fy]), dtype=jnp.float32),
+                         lower=lower, spacing=spacing, k=k, periodic=periodic)
+    times = np.asarray(t, dtype=np.float64)
+    _check_times(times, None)
+    snapshots = []
+    for name, series in (("fx", fx), ("fy", fy)):
+        series = np.asarray(series, dtype=np.float64)
+        if series.ndim != 3 or series.shape[0] != times.size:
+            raise ValueError(f"{name} must have shape (len(t), len(x), len(y)) = "
+                             f"{(times.size, len(x), len(y))} with t given, got {series.shape}")
+        snapshots.append(_grid_arrays([f"{name}[{n}]" for n in range(len(series))],
+                                      series, x, y))
+    return GridSeries(values=jnp.asarray(np.stack(snapshots, axis=1), dtype=jnp.float32),
+                      times=jnp.asarray(times, dtype=jnp.float32), lower=lower,
+                      spacing=spacing, k=k, periodic=periodic)
 
 
 def _minus_gradient(potential: np.ndarray, spacing, periodic: bool) -> np.ndarray:
@@ -588,13 +793,16 @@ def grf(
     )
 
 
-def from_callable(fn: Callable, params: Any = None) -> CallableField:
+def from_callable(fn: Callable, params: Any = None, *, time_dependent: bool = False
+                  ) -> CallableField:
     """A field from any jittable function.
 
     Args:
         fn: ``fn(r)`` (or ``fn(r, params)`` when ``params`` is given) mapping a position of
-            shape (2,) to f(r) of shape (2,), written with ``jax.numpy``.
+            shape (2,) to f(r) of shape (2,), written with ``jax.numpy``; with
+            ``time_dependent``, ``fn(r, t)`` (or ``fn(r, t, params)``), t a scalar time.
         params: optional pytree of parameters passed to ``fn`` (vmappable).
+        time_dependent: whether ``fn`` takes the time (an unsteady field).
 
     Returns:
         A ``CallableField``.
@@ -604,11 +812,15 @@ def from_callable(fn: Callable, params: Any = None) -> CallableField:
     """
     if not callable(fn):
         raise TypeError(f"fn must be callable, got {type(fn).__name__}")
-    field = CallableField(fn=fn, params=params)
+    if not isinstance(time_dependent, bool):
+        raise TypeError(f"time_dependent must be a bool, got {type(time_dependent).__name__}")
+    field = CallableField(fn=fn, params=params, time_dependent=time_dependent)
+    signature = "(r, t)" if time_dependent else "(r)"
     try:
-        out = jax.eval_shape(field._single, jax.ShapeDtypeStruct((2,), jnp.float32))
+        out = jax.eval_shape(field._single, jax.ShapeDtypeStruct((2,), jnp.float32),
+                             jax.ShapeDtypeStruct((), jnp.float32))
     except Exception as error:  # the user's function failed to trace: say where
-        message = f"fn could not be evaluated on a position of shape (2,): {error}"
+        message = f"fn{signature} could not be evaluated on a position of shape (2,): {error}"
         raise TypeError(message) from error
     shape = getattr(out, "shape", out)
     if shape != (2,):

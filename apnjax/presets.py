@@ -7,8 +7,8 @@ The episode limit ``max_steps`` is not given by the paper either (*inferred*: ab
 times the optimal step count).
 
 ``WORLDS`` are environments the paper does not have, from the field's other navigation
-studies: a Taylor-Green vortex array to cross, and a cylinder in a stream to get around (an
-obstacle). Their geometry, step and training length are ours, stated in their descriptions.
+studies: a Taylor-Green vortex array to cross, a cylinder in a stream to get around (an
+obstacle), and the unsteady double gyre to cross. Their geometry, step and training length are ours, stated in their descriptions.
 """
 
 from __future__ import annotations
@@ -129,6 +129,15 @@ _WORLDS: dict[str, _Row] = {
         "cells of 0.1, max_steps 200, 100,000 training episodes (ours).",
         obstacles=(obstacles.disc((0.0, 0.0), _CYLINDER_RADIUS),),
     ),
+    "double-gyre": _Row(
+        lambda: fields.double_gyre(), (40, 20), 0.05, (0.0, 2.0, 0.0, 1.0), (0.1, 0.5),
+        (1.9, 0.5), 160, 100_000, description="Crossing the unsteady double gyre of Shadden "
+        "et al. (2005), A = 0.1, epsilon = 0.25, omega = 2 pi / 10 on [0, 2] x [0, 1] (its "
+        "walls are the domain's): from (0.1, 0.5) beside the left gyre's centre to (1.9, 0.5) "
+        "beside the right one's, leaving at t = 0; the fast path rides the left gyre's top "
+        "and the right gyre's bottom. Target radius 0.05, cells and steps of 0.05, "
+        "max_steps 160 (five times the optimum's 34 steps), 100,000 training episodes (ours).",
+    ),
 }
 WORLDS: tuple[str, ...] = tuple(_WORLDS)
 
@@ -139,7 +148,7 @@ def preset(name: str) -> Preset:
     Args:
         name: one of ``PRESETS``: ``linear-I``, ``linear-II``, ``shear-I``, ``shear-II``,
             ``grf2-I``, ``grf2-II``, ``grf4-I``, ``grf4-II``; or one of ``WORLDS``:
-            ``taylor-green``, ``cylinder-detour``.
+            ``taylor-green``, ``cylinder-detour``, ``double-gyre``.
 
     Returns:
         A ``Preset`` whose ``env`` is ready for ``apnjax.env.reset``/``step``.

@@ -67,7 +67,8 @@ def test_grf_descriptions_state_the_force_they_give(name):
 def test_the_worlds_beyond_the_paper_build_with_their_fields_and_obstacles():
     from apnjax import WORLDS, obstacles
 
-    assert WORLDS == ("taylor-green", "cylinder-detour") and not set(WORLDS) & set(PRESETS)
+    assert WORLDS == ("taylor-green", "cylinder-detour", "double-gyre")
+    assert not set(WORLDS) & set(PRESETS)
     crossing = preset("taylor-green")
     assert isinstance(crossing.env.field, fields.TaylorGreenFlow)
     assert crossing.env.obstacles == () and crossing.training_episodes > 0
@@ -80,7 +81,9 @@ def test_the_worlds_beyond_the_paper_build_with_their_fields_and_obstacles():
     wall = 0.5 * wall + np.asarray(cylinder.center)
     flow = np.asarray(detour.field(wall.astype(np.float32)))
     np.testing.assert_allclose(np.sum(flow * (wall - cylinder.center), axis=1), 0.0, atol=1e-5)
-    for p in (crossing.env, detour):
+    gyre = preset("double-gyre").env
+    assert isinstance(gyre.field, fields.DoubleGyreFlow) and not gyre.field.steady
+    for p in (crossing.env, detour, gyre):
         np.testing.assert_allclose(p.cell_size(), p.dt * p.v0, rtol=1e-5)
 
 

@@ -254,11 +254,11 @@ class FollowResult(NamedTuple):
     positions: np.ndarray
 
 
-def _steer(field: Field, position: Array, waypoint: Array, v0) -> Array:
+def _steer(field: Field, position: Array, waypoint: Array, v0, t=0.0) -> Array:
     """The heading making v0 n + f point at ``waypoint`` (straight at it if none does)."""
     offset = waypoint - position
     aim = offset / jnp.maximum(jnp.linalg.norm(offset), 1e-30)
-    f = field(position)
+    f = dynamics.drift(field, position, t)
     speed, feasible = speed_along(f, aim, v0)
     return jnp.where(feasible, (speed * aim - f) / v0, aim)
 
@@ -270,9 +270,9 @@ def _fly(field, waypoints, normals, n_waypoints, start, v0, dt, target_radius, m
         position, index, time, steps, arrived, crashed = carry
         last = index == n_waypoints - 1
         waypoint = waypoints[index]
-        direction = _steer(field, position, waypoint, v0)
+        direction = _steer(field, position, waypoint, v0, time)
         moved, _, entered, entry_fraction, entry = dynamics.move_into_ball(
-            field, position, direction, v0, dt, waypoint, target_radius)
+            field, position, direction, v0, dt, waypoint, target_radius, t=time)
         # Passing the line through the waypoint normal to the path cannot be missed, unlike a
         # small ball that a sideways drift may skirt; a particle already past it moves on.
         segment = normals[index]

@@ -14,6 +14,9 @@ the ball), and returns the fastest flown one with every method's claimed and flo
         polyline (``apnjax.optimal.transcription.optimise_path``): vertices move off the
         lattice, the time is the same exact quadrature; flown like the graph's path.
     hj low / hj very_high: ``apnjax.optimal.hj``, judged only by its flown feedback path.
+    shooting: for unsteady fields, the best flight so far (HJ's) refined as an open-loop
+        heading schedule through the field's time (``apnjax.optimal.shooting``), flown open
+        loop.
     exact: for ``LinearFlow`` and ``ShearFlow``, Zermelo's exact optimum, its headings flown
         open loop.
 
@@ -33,10 +36,10 @@ from apnjax import _checks
 from apnjax import obstacles as obstacle_shapes
 from apnjax.fields import Field, LinearFlow, ShearFlow
 from apnjax.optimal import flight as flights
-from apnjax.optimal import lattice, transcription
+from apnjax.optimal import lattice, shooting, transcription
 from apnjax.optimal.hamilton_jacobi import _domain_box
 
-METHODS = ("graph", "transcription", "hj", "exact")
+METHODS = ("graph", "transcription", "hj", "shooting", "exact")
 AGREEMENT = 5e-3  # two methods agree when their flown times are this close (relative)
 _GLOBAL_NODES = 40_000  # most nodes of the global lattice
 _ANALYTIC_NODES = 12_000  # nodes of the global lattice of an analytic field
@@ -102,6 +105,17 @@ def _check_finite(field, lower, upper, start, spacing, obstacles) -> float:
     return float(np.max(np.linalg.norm(values, axis=-1)))
 
 
+def _fly_schedule(field, psi, interval, start, lower, upper, target, radius, v0, h,
+                  obstacles=()) -> flights.Flight:
+    """Flies headings ``psi`` held for ``interval`` each, open loop in substeps of at most
+    ``h``, with room to arrive a little late: the last heading is held on for 2% more."""
+    extra = max(1, len(psi) // 50)
+    psi = np.concatenate([psi, np.full(extra, psi[-1])])
+    substeps = max(1, math.ceil(interval / h))
+    return flights.fly_headings(field, psi, interval * len(psi), start, lower, upper, target,
+                                radius, v0=v0, substeps=substeps, obstacles=obstacles)
+
+
 def certified(
     field: Field,
     domain,
@@ -127,8 +141,8 @@ def certified(
         target: (x, y) centre of the target ball, inside the domain.
         radius: the target ball's radius (> 0).
         v0: self-propulsion speed (> 0).
-        methods: which of ``METHODS`` to run ("transcription" needs "graph"; "exact" runs
-            only for linear and shear flows).
+        methods: which of ``METHODS`` to run ("transcription" needs "graph"; "shooting"
+            runs only for unsteady fields, "exact" only for linear and shear flows).
         spacing: the global lattice's spacing (default: 4 node spacings of a gridded field,
             or about 12,000 nodes over the domain for an analytic one).
         refinements: corridor refinements, each at half the previous spacing (3: on the GRF
@@ -142,6 +156,10 @@ def certified(
             inside them and edges into them are dropped, the transcription keeps a small
             clearance, HJ takes them as a state constraint, and a flight that enters one
             does not arrive. "exact" is skipped (Zermelo's closed form knows no obstacles).
+
+    An unsteady field (``field.steady`` false, the particle leaving at t = 0) is certified by
+    HJ, its front run from the start (see ``apnjax.optimal.hj``), and by shooting from HJ's
+    best flight: "graph" and "transcription" are skipped with a note.
 
     Returns:
         A ``CertifiedSolution``.
@@ -199,7 +217,13 @@ def certified(
 
     best_graph = None
     graph_paths: list[np.ndarray] = []
-    if "graph" in methods:
+    if not field.steady:
+        # Lattice edges and polyline times integrate a frozen field; only HJ's front and its
+        # flight follow the field in time.
+        for name in ("graph", "transcription"):
+            if name in methods:
+                notes.append(f"{name}: skipped (static edges cannot time an unsteady field)")
+    if "graph" in methods and field.steady:
         reference, width, current = None, math.inf, spacing
         resolution = field.resolution()
         finest = 0.5 * resolution.spacing if resolution is not None else 0.0
@@ -263,7 +287,7 @@ def certified(
                 else:
                     notes.append(f"{name}: the front did not reach the start")
 
-    if "transcription" in methods:
+    if "transcription" in methods and field.steady:
         if best_graph is None:
             notes.append("transcription: skipped (no lattice path to seed it)")
         else:
@@ -292,6 +316,22 @@ def certified(
             optimum, flight, _ = best_transcription
             record("transcription", optimum.time, flight)
 
+    if "shooting" in methods and not field.steady:
+        seeds = {name: f for name, f in flown.items() if f.arrived}
+        if not seeds:
+            notes.append("shooting: skipped (no flight arrived to seed it)")
+        else:
+            seed = seeds[min(seeds, key=lambda name: seeds[name].time)]
+            solution = shooting.shoot(field, start, target, radius, seed.headings,
+                                      seed.durations, v0=v0, lower=lower, upper=upper,
+                                      obstacles=obstacles)
+            flight = None
+            if math.isfinite(solution.time):
+                interval = solution.time / len(solution.headings)
+                flight = _fly_schedule(field, solution.headings, interval, start, lower,
+                                       upper, target, radius, v0, h, obstacles)
+            record("shooting", solution.time, flight)
+
     if "exact" in methods and isinstance(field, (LinearFlow, ShearFlow)) and obstacles:
         notes.append("exact: skipped (Zermelo's closed form knows no obstacles)")
     elif "exact" in methods and isinstance(field, (LinearFlow, ShearFlow)):
@@ -302,13 +342,9 @@ def certified(
         if solution.reachable:
             psi = np.unwrap(solution.headings)
             psi = 0.5 * (psi[1:] + psi[:-1])
-            # Room to arrive a little late: the last heading is held on for 2% more.
-            extra = max(1, len(psi) // 50)
-            psi = np.concatenate([psi, np.full(extra, psi[-1])])
             interval = solution.time / (len(solution.headings) - 1)
-            substeps = max(1, math.ceil(interval / h))
-            flight = flights.fly_headings(field, psi, interval * len(psi), start, lower,
-                                          upper, target, radius, v0=v0, substeps=substeps)
+            flight = _fly_schedule(field, psi, interval, start, lower, upper, target, radius,
+                                   v0, h)
         record("exact", solution.time, flight)
 
     arrived = {name: f for name, f in flown.items() if f.arrived}

@@ -1,7 +1,7 @@
 """Certificate flights: a path or a heading sequence flown in the true field.
 
 A claimed optimum is trusted only when it is flown: the particle integrates
-dr/dt = v0 n + f(r) with ``apnjax.dynamics.rk4_step``, the heading held over each substep,
+dr/dt = v0 n + f(r, t) from t = 0 with ``apnjax.dynamics.rk4_step``, the heading held over each substep,
 substeps short enough to resolve the field (``flight_step``), and the arrival is the first
 entry into the target ball (``apnjax.dynamics.first_entry``). A flight that leaves the domain,
 enters an obstacle or runs out of time does not arrive.
@@ -91,14 +91,14 @@ def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0
                   obstacles=()):
     correction = _CORRECTION_SUBSTEPS * h * v0
 
-    def control(r, k):
+    def control(r, k, t):
         a, b = waypoints[k], waypoints[k + 1]
         e = (b - a) / jnp.maximum(jnp.linalg.norm(b - a), 1e-30)
         perp = jnp.stack([-e[1], e[0]])
         cross = jnp.dot(r - a, perp)
         aim = e - jnp.clip(cross / correction, -1.0, 1.0) * perp
         aim = aim / jnp.linalg.norm(aim)
-        f = field(r)
+        f = dynamics.drift(field, r, t)
         s, ok = speed_along(f, aim, v0)
         s_e, ok_e = speed_along(f, e, v0)
         n = jnp.where(ok, (s * aim - f) / v0, (s_e * e - f) / v0)
@@ -110,13 +110,14 @@ def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0
 
     def one_step(carry, _):
         r, k, steps, partial, done, arrived = carry
+        t = steps * h + partial
         # The heading is chosen for the field half a substep ahead (predicted with the
         # heading chosen at r), so that holding it keeps the particle on course to second
         # order.
-        n, e, b = control(r, k)
-        n, _, _ = control(r + 0.5 * h * dynamics.velocity(field, r, n, v0), k)
-        u0 = dynamics.velocity(field, r, n, v0)
-        r1 = dynamics.rk4_step(field, r, n, v0, h, u0)
+        n, e, b = control(r, k, t)
+        n, _, _ = control(r + 0.5 * h * dynamics.velocity(field, r, n, v0, t), k, t + 0.5 * h)
+        u0 = dynamics.velocity(field, r, n, v0, t)
+        r1 = dynamics.rk4_step(field, r, n, v0, h, u0, t)
         last = k == n_segments - 1
         before, after = jnp.dot(r - b, e), jnp.dot(r1 - b, e)
         passes = (~last) & (after >= 0.0)
@@ -126,7 +127,7 @@ def _fly_polyline(field, waypoints, n_segments, lower, upper, center, radius, v0
         # A waypoint passed within the substep ends the substep there.
         h_taken = fraction * h
         r1, _, hit, entry, point = dynamics.move_into_ball(field, r, n, v0, h_taken, center,
-                                                           radius, u0)
+                                                           radius, u0, t=t)
         live = ~done
         new_r = jnp.where(hit, point, r1)
         full = live & ~hit & ~passes
@@ -201,7 +202,8 @@ def _fly_headings(field, psi, total_time, start, lower, upper, center, radius, v
 
     def one_step(carry, n):
         r, time, done, arrived = carry
-        r1, _, hit, entry, point = dynamics.move_into_ball(field, r, n, v0, h, center, radius)
+        r1, _, hit, entry, point = dynamics.move_into_ball(field, r, n, v0, h, center, radius,
+                                                           t=time * h)
         live = ~done
         new_r = jnp.where(hit, point, r1)
         out = stopped(r, new_r, lower, upper, obstacles) & ~hit
