@@ -87,6 +87,17 @@ class EnvParams:
             says which it was); the collision is found on each substep's chord, and the
             particle stops where the chord meets the obstacle. The start and the target's
             centre must lie outside every obstacle.
+        observation: what the agent sees (static). ``("cell",)`` (default, the paper's):
+            the integer index of its grid cell. Otherwise a float vector of the named
+            senses, in this order of ``OBSERVATIONS``: ``"position"`` (r scaled to
+            [-1, 1] over the domain), ``"flow"`` (f(r, t) / v0), ``"flow_gradient"``
+            (the 4 entries of the Jacobian df/dr times the cell size / v0: the flow's change
+            across a cell), ``"target"`` (target - r over the domain's diagonal) and
+            ``"time"`` (t / (max_steps dt)). ``observation_size`` gives its length.
+        start_box: (x_min, x_max, y_min, y_max) or None (default). With a box every episode
+            starts at a point drawn uniformly from it (from the reset's key; outside the
+            target ball and obstacles, else at ``start``), so that a policy learns to
+            navigate from anywhere; ``start`` stays the evaluation's start.
     """
 
     field: Field
@@ -109,6 +120,20 @@ class EnvParams:
     translational_diffusion: Any = None
     rotational_diffusion: Any = None
     obstacles: Any = ()
+    observation: tuple[str, ...] = static(default=("cell",))
+    start_box: Any = None
+
+    @property
+    def sees_cell(self) -> bool:
+        """Whether the observation is the cell index (the paper's), not a sense vector."""
+        return self.observation == ("cell",)
+
+    @property
+    def observation_size(self) -> int:
+        """The length of the sense vector (1 for the cell index, a scalar)."""
+        if self.sees_cell:
+            return 1
+        return sum(_SENSE_SIZES[name] for name in self.observation)
 
     @property
     def stochastic(self) -> bool:
@@ -123,6 +148,7 @@ class EnvParams:
         _checks.integer_at_least("n_headings", self.n_headings, 2)
         _checks.integer_at_least("max_steps", self.max_steps, 1)
         object.__setattr__(self, "obstacles", obstacle_shapes.check(self.obstacles))
+        _check_observation(self.observation)
         if self.substeps is None:
             substeps = self._resolving_substeps(required=True)
             if self.stochastic:
@@ -153,6 +179,8 @@ class EnvParams:
             _checks.point_in_box("start", self.start, lower, upper)
             _checks.point_in_box("target", self.target, lower, upper)
             obstacle_shapes.check_outside("start", self.start, self.obstacles)
+            if self.start_box is not None:
+                _check_start_box(self.start_box, lower, upper)
             obstacle_shapes.check_outside("target", self.target, self.obstacles)
             start, target = _checks.concrete(self.start), _checks.concrete(self.target)
             radius = _checks.concrete(self.target_radius)
@@ -266,6 +294,77 @@ class EnvState(NamedTuple):
     time: Array
 
 
+OBSERVATIONS = ("cell", "position", "flow", "flow_gradient", "target", "time")
+_SENSE_SIZES = {"position": 2, "flow": 2, "flow_gradient": 4, "target": 2, "time": 1}
+# Random starts are drawn this many times; the first outside the target and the obstacles
+# is taken (else the fixed start).
+_START_DRAWS = 16
+
+
+def _check_observation(observation) -> None:
+    if not isinstance(observation, tuple) or not observation:
+        raise ValueError(f"observation must be a non-empty tuple of names from {OBSERVATIONS}, "
+                         f"got {observation!r}")
+    for name in observation:
+        _checks.one_of("observation", name, OBSERVATIONS)
+    if "cell" in observation and len(observation) > 1:
+        raise ValueError("observation 'cell' (the cell index) stands alone; for a vector of "
+                         f"senses choose from {OBSERVATIONS[1:]}, got {observation!r}")
+    if len(set(observation)) != len(observation):
+        raise ValueError(f"observation names a sense twice: {observation!r}")
+    order = [OBSERVATIONS.index(name) for name in observation]
+    if order != sorted(order):
+        raise ValueError(f"observation must list its senses in the order {OBSERVATIONS[1:]}, "
+                         f"got {observation!r}")
+
+
+def _check_start_box(box, lower, upper) -> None:
+    values = np.asarray(box, dtype=np.float64)
+    if values.shape != (4,) or not np.all(np.isfinite(values)):
+        raise ValueError(f"start_box must be (x_min, x_max, y_min, y_max), got {box!r}")
+    if not (values[1] > values[0] and values[3] > values[2]):
+        raise ValueError(f"start_box must have x_max > x_min and y_max > y_min, got {box!r}")
+    if np.any(values[[0, 2]] < lower) or np.any(values[[1, 3]] > upper):
+        raise ValueError(f"start_box {tuple(values)} must lie inside the domain "
+                         f"{(lower[0], upper[0], lower[1], upper[1])}")
+
+
+def observe(state: EnvState, params: EnvParams) -> Array:
+    """What the agent sees in ``state`` (see ``EnvParams.observation``).
+
+    Returns:
+        The cell index (int32 scalar) for ``("cell",)``, else the float32 sense vector of
+        length ``params.observation_size``.
+    """
+    if params.sees_cell:
+        return cell_index(state.position, params)
+    lower = jnp.array([params.domain[0], params.domain[2]], dtype=jnp.float32)
+    upper = jnp.array([params.domain[1], params.domain[3]], dtype=jnp.float32)
+    r = state.position
+    senses = []
+    for name in params.observation:
+        if name == "position":
+            senses.append(2.0 * (r - lower) / (upper - lower) - 1.0)
+        elif name == "flow":
+            senses.append(dynamics.drift(params.field, r, state.time) / params.v0)
+        elif name == "flow_gradient":
+            jacobian = jax.jacfwd(lambda q: dynamics.drift(params.field, q, state.time))(r)
+            senses.append((jacobian * params.cell_size()[None, :]).reshape(4) / params.v0)
+        elif name == "target":
+            target = jnp.asarray(params.target, dtype=jnp.float32)
+            senses.append((target - r) / jnp.linalg.norm(upper - lower))
+        else:  # time
+            senses.append(jnp.reshape(state.time / (params.max_steps * params.dt), (1,)))
+    return jnp.concatenate(senses).astype(jnp.float32)
+
+
+def observation_example(params: EnvParams) -> Array:
+    """A zero observation of the right shape and dtype (to initialise networks)."""
+    if params.sees_cell:
+        return jnp.zeros((), jnp.int32)
+    return jnp.zeros((params.observation_size,), jnp.float32)
+
+
 def cell_index(position: Array, params: EnvParams) -> Array:
     """The observation: index i_x * ny + i_y of the cell holding ``position`` (int32).
 
@@ -301,19 +400,32 @@ def heading_of(action: Array, params: EnvParams) -> Array:
 
 
 def reset(key: Array, params: EnvParams) -> tuple[Array, EnvState]:
-    """Starts an episode at ``params.start``.
+    """Starts an episode at ``params.start``, or at a random point of ``params.start_box``.
 
     Args:
-        key: PRNG key (the start is deterministic; the key keeps the gymnax signature).
+        key: PRNG key (read only with a ``start_box``; it keeps the gymnax signature).
         params: the environment.
 
     Returns:
-        (obs, state): the start cell index and the initial state.
+        (obs, state): the observation (``observe``) and the initial state.
     """
-    del key
     position = jnp.asarray(params.start, dtype=jnp.float32)
+    if params.start_box is not None:
+        position = _random_start(key, params, position)
     state = EnvState(position=position, step=jnp.int32(0), time=jnp.float32(0.0))
-    return cell_index(position, params), state
+    return observe(state, params), state
+
+
+def _random_start(key: Array, params: EnvParams, fallback: Array) -> Array:
+    box = jnp.asarray(params.start_box, dtype=jnp.float32)
+    lower, upper = box[jnp.array([0, 2])], box[jnp.array([1, 3])]
+    points = lower + jax.random.uniform(key, (_START_DRAWS, 2)) * (upper - lower)
+    target = jnp.asarray(params.target, dtype=jnp.float32)
+    free = jnp.linalg.norm(points - target, axis=-1) > params.target_radius
+    if params.obstacles:
+        free &= obstacle_shapes.signed_distance(params.obstacles, points) > 0.0
+    first = jnp.argmax(free)
+    return jnp.where(free[first], points[first], fallback)
 
 
 def _outside(position: Array, params: EnvParams) -> Array:
@@ -447,7 +559,7 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
         "arrival_time": jnp.where(arrived, next_state.time, jnp.inf),
         "orientation": orientation,  # at the step's end: psi without rotational noise
     }
-    return cell_index(position, params), next_state, reward, terminated, truncated, info
+    return observe(next_state, params), next_state, reward, terminated, truncated, info
 
 
 class Trajectory(NamedTuple):

@@ -75,7 +75,9 @@ class NavigationEnv(gymnasium.Env):
     one-hot gridworld image ``Box(0, 1, (nx, ny), float32)`` the paper feeds its networks
     (``observation="image"``, as ``apnjax.env.one_hot_image``) or the same image flattened to
     ``Box(0, 1, (n_cells,), float32)`` (``observation="one_hot"``, what MLP libraries such as
-    SB3 prefer). Rewards, termination (target reached or domain left) and truncation
+    SB3 prefer). Where ``params`` observe a sense vector (``EnvParams.observation``),
+    ``observation="cell"`` passes it on as ``Box(-inf, inf, (observation_size,), float32)``.
+    Rewards, termination (target reached or domain left) and truncation
     (``max_steps`` reached) are those of ``apnjax.env.step``.
 
     ``info`` holds ``arrived``, ``left_domain`` (bools), ``arrival_time`` (exact time the
@@ -107,11 +109,17 @@ class NavigationEnv(gymnasium.Env):
             raise ValueError(
                 f"observation must be one of {', '.join(OBSERVATIONS)}, got {observation!r}"
             )
+        if not params.sees_cell and observation != "cell":
+            raise ValueError(f"observation={observation!r} draws the cell; params observe the "
+                             f"senses {params.observation}: leave observation='cell'")
         self.params = params
         self.observation = observation
         nx, ny = params.resolution
         self.action_space = spaces.Discrete(params.n_headings)
-        if observation == "cell":
+        if not params.sees_cell:  # the sense vector of EnvParams.observation
+            self.observation_space = spaces.Box(-np.inf, np.inf, (params.observation_size,),
+                                                np.float32)
+        elif observation == "cell":
             self.observation_space = spaces.Discrete(params.n_cells)
         else:
             shape = (nx, ny) if observation == "image" else (params.n_cells,)
@@ -130,7 +138,10 @@ class NavigationEnv(gymnasium.Env):
         """
         return cls(preset(name).env, observation=observation)
 
-    def _observe(self, cell: int):
+    def _observe(self, cell):
+        if not self.params.sees_cell:
+            return np.asarray(cell, dtype=np.float32)
+        cell = int(cell)
         if self.observation == "cell":
             return np.int64(cell)
         image = np.zeros(self.observation_space.shape, dtype=np.float32)
@@ -161,8 +172,8 @@ class NavigationEnv(gymnasium.Env):
         """
         super().reset(seed=seed)
         self._key, cell, self._state = self._reset(np.int32(self.np_random.integers(2**31)))
-        info = self._info(False, False, np.inf, 0.0, self.params.start, 0)
-        return self._observe(int(cell)), info
+        info = self._info(False, False, np.inf, 0.0, np.asarray(self._state.position), 0)
+        return self._observe(cell), info
 
     def step(self, action):
         """Moves the particle for one step at heading ``action``.

@@ -36,7 +36,8 @@ class GymnaxNavigation(environment.Environment):
         params: the default ``EnvParams`` (``default_params``); any other may be passed to
             ``reset``/``step`` (same resolution for the spaces to hold).
         observation: ``"cell"`` (the cell index, an int32 scalar: the paper's observation)
-            or ``"image"`` (the one-hot gridworld image, float32 (nx, ny)).
+            or ``"image"`` (the one-hot gridworld image, float32 (nx, ny)). Where ``params``
+            observe a sense vector (``EnvParams.observation``), ``"cell"`` passes it on.
 
     Raises:
         ValueError: an unknown ``observation``.
@@ -48,6 +49,9 @@ class GymnaxNavigation(environment.Environment):
         if not isinstance(params, core.EnvParams):
             raise TypeError(f"params must be an apnjax EnvParams, got {type(params).__name__}")
         _checks.one_of("observation", observation, OBSERVATIONS)
+        if not params.sees_cell and observation != "cell":
+            raise ValueError(f"observation={observation!r} draws the cell; params observe the "
+                             f"senses {params.observation}: leave observation='cell'")
         self._params = params
         self.observation = observation
 
@@ -91,6 +95,8 @@ class GymnaxNavigation(environment.Environment):
     def observation_space(self, params: core.EnvParams | None = None):
         params = self._params if params is None else params
         nx, ny = params.resolution
+        if not params.sees_cell:  # the sense vector of EnvParams.observation
+            return spaces.Box(-jnp.inf, jnp.inf, (params.observation_size,), jnp.float32)
         if self.observation == "image":
             return spaces.Box(0.0, 1.0, (nx, ny), jnp.float32)
         return spaces.Discrete(nx * ny)

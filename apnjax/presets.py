@@ -8,7 +8,8 @@ times the optimal step count).
 
 ``WORLDS`` are environments the paper does not have, from the field's other navigation
 studies: a Taylor-Green vortex array to cross, a cylinder in a stream to get around (an
-obstacle), and the unsteady double gyre to cross. Their geometry, step and training length are ours, stated in their descriptions.
+obstacle), and the unsteady double gyre to cross. Their geometry, step and training length
+are ours, stated in their descriptions.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ simulation), episodes and live agent-steps per second, and seconds.
 
     python benchmarks/train_grf.py [--presets grf4-I grf4-II] [--seeds 20] [--updates 800]
     python benchmarks/train_grf.py --presets taylor-green cylinder-detour   # any preset/world
+    python benchmarks/train_grf.py --presets taylor-green --observation flow target  # senses
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
     python benchmarks/train_grf.py --exploration  # where random and held headings go
 """
@@ -113,6 +114,8 @@ def main() -> None:
     parser.add_argument("--exploring-starts", type=float, default=0.0)
     parser.add_argument("--speed-only", action="store_true")
     parser.add_argument("--exploration", action="store_true")
+    parser.add_argument("--observation", nargs="+", default=["cell"],
+                        help="what the agent sees (EnvParams.observation), e.g. flow target")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs")
     if args.exploration:
@@ -123,11 +126,13 @@ def main() -> None:
         for name in args.presets:
             _speed(name, args.seeds, 40)
         return
+    observation = tuple(args.observation)
+    print(f"observation: {', '.join(observation)}")
     print("| preset | reaching (training / re-flown) | median re-flown T | certified T* | gap | "
           "fastest seed's gap | episodes / seed | live agent-steps/s | s |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name in args.presets:
-        params = apnjax.preset(name).env
+        params = dataclasses.replace(apnjax.preset(name).env, observation=observation)
         best = optimal.certified(params.field, params.domain, params.start, params.target,
                                  radius=float(params.target_radius), obstacles=params.obstacles)
         cfg = config.fast(params, n_updates=args.updates, curve_every=20,
@@ -147,7 +152,8 @@ def main() -> None:
               f"{arrived.size}/{args.seeds} | {median:.3f} | {best.time:.3f}{mark} | {gap} | "
               f"{fastest} | {summary.episodes:,.0f} | {summary.steps_per_second:,.0f} | "
               f"{seconds:.0f} |")
-        apnjax.save(result, f"train_grf_{name}.apnjax")
+        senses = "" if observation == ("cell",) else "_" + "-".join(observation)
+        apnjax.save(result, f"train_grf_{name}{senses}.apnjax")
 
 
 if __name__ == "__main__":

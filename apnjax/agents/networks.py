@@ -6,7 +6,10 @@ one-hot vector e_c is x @ W + b = W[c] + b, so the first layer here is that row 
 features) and ``bias``, as in ``flax.linen.Dense``) and the same gradients, at a fraction of
 the cost. Its input is the integer cell index from ``apnjax.env``.
 
-Both networks are plain flax modules of the cell index; ``n_cells`` only sets the table's
+An environment that observes a sense vector instead (``EnvParams.observation``) gets MLPs of
+it (``SensingActor``, ``SensingCritic``), with the same widths and heads.
+
+Both cell networks are plain flax modules of the cell index; ``n_cells`` only sets the table's
 first dimension, so a module cloned with ``n_cells=m`` runs on a table of m gathered rows
 (``with_rows``), which is how the trainer updates only the rows of visited cells.
 """
@@ -101,9 +104,48 @@ class Critic(nn.Module):
         return nn.Dense(1, name="value")(x)[..., 0]
 
 
+class SensingActor(nn.Module):
+    """The policy of a sense vector (``EnvParams.observation`` beyond the cell): an MLP
+    with the actor's hidden widths, observation -> logits over the headings.
+
+    Attributes:
+        n_headings: number of actions.
+        hidden: widths of the hidden layers; ReLU activations.
+    """
+
+    n_headings: int
+    hidden: tuple[int, ...] = (250, 50)
+
+    @nn.compact
+    def __call__(self, obs: Array) -> Array:
+        x = obs
+        for index, width in enumerate(self.hidden):
+            x = nn.relu(nn.Dense(width, name=f"hidden_{index}")(x))
+        return nn.Dense(self.n_headings, name="logits")(x)
+
+
+class SensingCritic(nn.Module):
+    """The value function of a sense vector: one hidden ReLU layer, as ``Critic``.
+
+    Attributes:
+        hidden: width of the hidden layer.
+    """
+
+    hidden: int
+
+    @nn.compact
+    def __call__(self, obs: Array) -> Array:
+        x = nn.relu(nn.Dense(self.hidden, name="hidden")(obs))
+        return nn.Dense(1, name="value")(x)[..., 0]
+
+
 def make_networks(env_params: environment.EnvParams, actor_hidden: tuple[int, ...],
-                  critic_hidden: int) -> tuple[Actor, Critic]:
-    """The actor and critic for an environment."""
+                  critic_hidden: int) -> tuple[nn.Module, nn.Module]:
+    """The actor and critic for an environment: of the cell index (the paper's) or, where
+    the environment observes a sense vector, MLPs of it."""
+    if not env_params.sees_cell:
+        return (SensingActor(env_params.n_headings, tuple(actor_hidden)),
+                SensingCritic(critic_hidden))
     actor = Actor(env_params.n_cells, env_params.n_headings, tuple(actor_hidden))
     return actor, Critic(env_params.n_cells, critic_hidden)
 

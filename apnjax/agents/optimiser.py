@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from apnjax import env as environment
 from apnjax.agents import networks, row_adam
 from apnjax.agents.cell_batch import (
     CellBatch,
@@ -34,6 +35,7 @@ from apnjax.agents.cell_batch import (
     over_chunks,
 )
 from apnjax.agents.row_adam import scale_by_row_adam
+from apnjax.agents.sample_batch import SampleBatch, sample_gradients
 
 if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.config import TrainConfig
@@ -78,7 +80,7 @@ def _learning_rates(cfg: TrainConfig) -> tuple[float, float]:
 
 def init_network(module, key: Array, cfg: TrainConfig) -> NetworkState:
     """Initial variables of ``module`` and the optimiser state its ``row_updates`` needs."""
-    return network_state(module.init(key, jnp.zeros((), jnp.int32)), cfg)
+    return network_state(module.init(key, environment.observation_example(cfg.env)), cfg)
 
 
 def network_state(params, cfg: TrainConfig) -> NetworkState:
@@ -203,7 +205,7 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
     Args:
         nets: the (actor, critic) modules.
         actor, critic: their variables and optimiser states.
-        batch: the samples, summed per cell.
+        batch: the samples, summed per cell (or one by one: a ``SampleBatch``).
         cfg: the configuration (learning rates and their decay, clip, row updates).
         axes: vmap axis names shared by the seeds, or None.
 
@@ -211,6 +213,9 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
         The updated (actor, critic).
     """
     rates = _learning_rates(cfg)
+    if isinstance(batch, SampleBatch):  # networks of a sense vector: no cell table
+        grads = sample_gradients(nets, actor.params, critic.params, batch, cfg)
+        return both(lambda s, g, lr: _dense_step(s, g, lr, cfg), (actor, critic), grads, rates)
     if cfg.algorithm.row_updates == "dense":
         grads = cell_gradients(nets, actor.params, critic.params, batch, cfg, axes)
         return both(lambda s, g, lr: _dense_step(s, g, lr, cfg), (actor, critic), grads, rates)

@@ -4,7 +4,9 @@
 slots (a slot whose episode ends starts the next one, so few simulated steps are dead) and
 ``monte_carlo_batch`` takes their returns (``episodic_a2c``); ``collect_steps`` steps
 ``n_envs`` auto-resetting episodes ``n_steps`` times and ``gae_batch`` takes GAE (``a2c``,
-``ppo``). Either way the samples end up summed per cell in a ``cell_batch.CellBatch``.
+``ppo``). Either way the samples end up summed per cell in a ``cell_batch.CellBatch``; with
+an observation beyond the cell (``EnvParams.observation``) ``gae_batch`` keeps them one by
+one in a ``sample_batch.SampleBatch``.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from apnjax import env as environment
-from apnjax.agents import cell_batch, networks, returns
+from apnjax.agents import cell_batch, networks, returns, sample_batch
 
 if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.config import TrainConfig
@@ -45,8 +47,9 @@ def episode_start(key: Array, cfg: TrainConfig) -> tuple[Array, environment.EnvS
     outside_target = jnp.linalg.norm(point - target) > env_params.target_radius
     explore = (jax.random.uniform(choice_key) < cfg.algorithm.exploring_starts) & outside_target
     position = jnp.where(explore, point, state.position)
-    obs = jnp.where(explore, environment.cell_index(position, env_params), obs)
-    return obs, state._replace(position=position)
+    state = state._replace(position=position)
+    obs = jnp.where(explore, environment.observe(state, env_params), obs)
+    return obs, state
 
 
 def _env_key_axis(env_params) -> int | None:
@@ -258,7 +261,7 @@ def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
     """
     env_params, n_envs, n_steps = cfg.env, cfg.algorithm.n_envs, cfg.algorithm.n_steps
     step = jax.vmap(environment.step, in_axes=(_env_key_axis(env_params), 0, 0, None))
-    if n_envs * n_steps >= env_params.n_cells:
+    if env_params.sees_cell and n_envs * n_steps >= env_params.n_cells:
         # More forward passes than cells: evaluate the policy of every cell once (the
         # parameters do not change during the rollout) and look it up.
         table = jax.nn.log_softmax(actor.apply(params, jnp.arange(env_params.n_cells)))
@@ -305,13 +308,22 @@ def gae_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, crit
         The ``cell_batch.CellBatch``.
     """
     observed = jnp.concatenate([trans.obs, last_obs[None]])
-    index = cell_batch.index_cells(observed, jnp.ones(observed.shape, bool), cfg)
-    values = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
+    if not cfg.env.sees_cell:
+        values = critic.apply(critic_params, observed)
+    else:
+        index = cell_batch.index_cells(observed, jnp.ones(observed.shape, bool), cfg)
+        values = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
     advantages, targets = returns.gae(trans.rewards, values[:-1], values[1:], trans.dones,
                                       cfg.algorithm.discount, cfg.algorithm.gae_lambda)
     if cfg.algorithm.normalize_advantages:
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
     weight = jnp.full(advantages.shape, 1.0 / advantages.size)
+    if not cfg.env.sees_cell:
+        return sample_batch.SampleBatch(
+            obs=trans.obs.reshape(-1, trans.obs.shape[-1]), actions=trans.actions.reshape(-1),
+            weight=weight.reshape(-1), advantages=advantages.reshape(-1),
+            targets=targets.reshape(-1),
+            old_log_prob=trans.log_probs.reshape(-1) if keep_log_probs else None)
     return cell_batch.aggregate(index._replace(inverse=index.inverse[:-1]), trans.actions,
                            jnp.ones(advantages.shape, bool), weight, advantages, weight,
                            targets, trans.log_probs if keep_log_probs else None,

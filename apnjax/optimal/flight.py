@@ -1,10 +1,10 @@
 """Certificate flights: a path or a heading sequence flown in the true field.
 
 A claimed optimum is trusted only when it is flown: the particle integrates
-dr/dt = v0 n + f(r, t) from t = 0 with ``apnjax.dynamics.rk4_step``, the heading held over each substep,
-substeps short enough to resolve the field (``flight_step``), and the arrival is the first
-entry into the target ball (``apnjax.dynamics.first_entry``). A flight that leaves the domain,
-enters an obstacle or runs out of time does not arrive.
+dr/dt = v0 n + f(r, t) from t = 0 with ``apnjax.dynamics.rk4_step``, the heading held over
+each substep, substeps short enough to resolve the field (``flight_step``), and the arrival
+is the first entry into the target ball (``apnjax.dynamics.first_entry``). A flight that
+leaves the domain, enters an obstacle or runs out of time does not arrive.
 
     fly_polyline: feedback that keeps the particle on a polyline (a lattice path): the
         heading whose total velocity points along the current segment, plus a cross-track
