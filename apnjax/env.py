@@ -593,13 +593,16 @@ class Trajectory(NamedTuple):
         return jnp.where(self.arrived, self.time, jnp.inf)
 
 
-def _episode(key: Array, params: EnvParams, choose, inputs, limit) -> Trajectory:
+def _episode(key: Array, params: EnvParams, choose, inputs, limit, start=None) -> Trajectory:
     """The masked episode scan shared by ``rollout``, ``replay`` and ``fly_feedback``.
 
     ``choose(policy_key, obs, state, input)`` gives each step's action; steps after the end,
-    or beyond ``limit``, are held and recorded as dead.
+    or beyond ``limit``, are held and recorded as dead. The episode starts at ``start``
+    (default ``params.start``, also with a ``start_box``: these are evaluations).
     """
-    obs, state = reset(key, params)
+    start = jnp.asarray(params.start if start is None else start, dtype=jnp.float32)
+    state = EnvState(position=start, step=jnp.int32(0), time=jnp.float32(0.0))
+    obs = observe(state, params)
 
     def one_step(carry, scanned):
         obs, state, done, arrived, left = carry
@@ -621,8 +624,7 @@ def _episode(key: Array, params: EnvParams, choose, inputs, limit) -> Trajectory
     (_, state, _, arrived, left), (positions, actions, rewards, live) = jax.lax.scan(
         one_step, initial, scanned
     )
-    start = jnp.asarray(params.start, dtype=jnp.float32)[None]
-    positions = jnp.concatenate([start, positions])
+    positions = jnp.concatenate([start[None], positions])
     return Trajectory(
         positions=positions,
         actions=actions,
@@ -636,16 +638,19 @@ def _episode(key: Array, params: EnvParams, choose, inputs, limit) -> Trajectory
     )
 
 
-def rollout(key: Array, params: EnvParams, policy) -> Trajectory:
+def rollout(key: Array, params: EnvParams, policy, start=None) -> Trajectory:
     """Runs one episode with ``policy(key, obs) -> action`` for up to ``max_steps`` steps.
 
     A fixed-length ``lax.scan``: after the episode ends the state is held and nothing more
-    is recorded, so the function is jittable and vmappable (over keys or params).
+    is recorded, so the function is jittable and vmappable (over keys, params or starts).
 
     Args:
         key: PRNG key, split for the policy at each step.
         params: the environment.
         policy: pure function of (key, obs) returning an integer action.
+        start: (2,) where the episode starts (default ``params.start``, also when the
+            environment draws training starts from a ``start_box``): e.g. points a policy
+            never trained from.
 
     Returns:
         A ``Trajectory``.
@@ -654,7 +659,7 @@ def rollout(key: Array, params: EnvParams, policy) -> Trajectory:
         return policy(policy_key, obs)
 
     no_inputs = jnp.zeros(params.max_steps, jnp.int32)
-    return _episode(key, params, choose, no_inputs, params.max_steps)
+    return _episode(key, params, choose, no_inputs, params.max_steps, start)
 
 
 def fly_feedback(key: Array, params: EnvParams, policy) -> Trajectory:
@@ -677,7 +682,8 @@ def fly_feedback(key: Array, params: EnvParams, policy) -> Trajectory:
     return _episode(key, params, choose, no_inputs, params.max_steps)
 
 
-def replay(params: EnvParams, actions: Array, length=None, key: Array | None = None):
+def replay(params: EnvParams, actions: Array, length=None, key: Array | None = None,
+           start=None):
     """Flies a given action sequence from the start (open loop), e.g. a learned path again.
 
     Args:
@@ -687,6 +693,7 @@ def replay(params: EnvParams, actions: Array, length=None, key: Array | None = N
             that many steps if it has not ended, so a path that arrived in training but not
             here ends without arriving.
         key: PRNG key for the environment steps (default ``jax.random.key(0)``).
+        start: (2,) where the flight starts (default ``params.start``).
 
     Returns:
         A ``Trajectory``.
@@ -700,7 +707,7 @@ def replay(params: EnvParams, actions: Array, length=None, key: Array | None = N
     actions = jnp.pad(actions, (0, params.max_steps - actions.shape[0]))
     limit = params.max_steps if length is None else length
     key = jax.random.key(0) if key is None else key
-    return _episode(key, params, lambda _, __, ___, given: given, actions, limit)
+    return _episode(key, params, lambda _, __, ___, given: given, actions, limit, start)
 
 
 class IntegrationError(NamedTuple):

@@ -195,7 +195,7 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
         raise ValueError("evaluate needs config= when given bare parameters")
     else:
         params, cfg = result_or_params, as_config(config)
-    batch_ndim = networks.table(params).ndim - 2
+    batch_ndim = networks.batch_ndim(params)
     trajectories = _greedy(params, cfg, batch_ndim=batch_ndim)
     reflown = refly(trajectories, cfg.env, refinement)
     gap, mean_distance, max_distance = _compare(reflown, reference)
@@ -215,6 +215,67 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
         relative_time_gap=gap, mean_distance=mean_distance, max_distance=max_distance,
         mean_arrival_time=mean, arrival_time_error=error, arrival_fraction=fraction,
     )
+
+
+class StartsEvaluation(NamedTuple):
+    """Greedy flights of trained policies from many start points (see ``from_starts``).
+
+    Attributes:
+        starts: (n, 2) the start points.
+        reached: (seeds, n) whether each seed's greedy path from each start arrives.
+        arrival_time: (seeds, n) its exact arrival time in the environment (inf: not).
+        reflown_time: (seeds, n) the same actions flown again ``refinement`` times finer
+            (inf where that flight does not arrive): the time to report.
+    """
+
+    starts: np.ndarray
+    reached: np.ndarray
+    arrival_time: np.ndarray
+    reflown_time: np.ndarray
+
+
+@jax.jit
+def _from_starts(params, starts, cfg: TrainConfig, fine: environment.EnvParams):
+    actor = cell_batch.networks_for(cfg).actor
+
+    def one(variables, start):
+        greedy = networks.greedy_rollout(actor, variables, cfg.env, start=start)
+        again = environment.replay(fine, greedy.actions, greedy.length, start=start)
+        return greedy.arrived, greedy.arrival_time, again.arrival_time
+
+    return jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(params, starts)
+
+
+def from_starts(result: TrainResult, starts, refinement: int = 16) -> StartsEvaluation:
+    """Flies every seed's greedy policy from each of ``starts`` (e.g. points it never trained
+    from: a policy trained with ``EnvParams.start_box`` should navigate from anywhere), and
+    each path again ``refinement`` times finer, as ``evaluate`` does from the start.
+
+    Args:
+        result: a ``TrainResult`` (leading seed axis).
+        starts: (n, 2) start points inside the domain.
+        refinement: the re-flight's substeps per environment substep (>= 1).
+
+    Returns:
+        A ``StartsEvaluation``.
+
+    Raises:
+        ValueError: ``starts`` not of shape (n, 2), or a start outside the domain.
+    """
+    _checks.integer_at_least("refinement", refinement, 1)
+    cfg = result.config
+    points = np.asarray(starts, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2 or not len(points):
+        raise ValueError(f"starts must be an array (n, 2) of points, got shape {points.shape}")
+    lower = np.array([cfg.env.domain[0], cfg.env.domain[2]], dtype=np.float64)
+    upper = np.array([cfg.env.domain[1], cfg.env.domain[3]], dtype=np.float64)
+    for index, point in enumerate(points):
+        _checks.point_in_box(f"starts[{index}]", point, lower, upper)
+    fine = dataclasses.replace(cfg.env, substeps=cfg.env.substeps * refinement)
+    reached, times, reflown = _from_starts(result.params, jax.numpy.asarray(points, "float32"),
+                                           cfg, fine)
+    return StartsEvaluation(points, np.asarray(reached), np.asarray(times, dtype=np.float64),
+                            np.asarray(reflown, dtype=np.float64))
 
 
 class TrainingSummary(NamedTuple):

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 
+from apnjax import dynamics
 from apnjax.fields import Field, GridField
 from apnjax.optimal.gap import resample_path
 
@@ -45,7 +46,8 @@ def _mark_ends(ax, start, target, target_radius=None):
                                 color="black", linewidth=0.8, zorder=5))
 
 
-def field_background(field: Field, domain, *, quantity: str = "speed", n: int = 200):
+def field_background(field: Field, domain, *, quantity: str = "speed", n: int = 200,
+                     time: float = 0.0):
     """Samples |f| or the potential U on an n x n grid over the domain.
 
     Args:
@@ -54,6 +56,7 @@ def field_background(field: Field, domain, *, quantity: str = "speed", n: int = 
         quantity: ``"speed"`` for |f| in units of v0, or ``"potential"`` (fields made from a
             potential only).
         n: samples per side.
+        time: the time at which an unsteady field is drawn.
 
     Returns:
         (x, y, values) with values of shape (n, n) indexed [i_y, i_x] for ``imshow``.
@@ -62,7 +65,7 @@ def field_background(field: Field, domain, *, quantity: str = "speed", n: int = 
     x, y = np.linspace(x_min, x_max, n), np.linspace(y_min, y_max, n)
     grid = np.stack(np.meshgrid(x, y, indexing="xy"), axis=-1).astype(np.float32)
     if quantity == "speed":
-        values = np.linalg.norm(np.asarray(field(grid)), axis=-1)
+        values = np.linalg.norm(np.asarray(dynamics.drift(field, grid, time)), axis=-1)
     elif quantity == "potential":
         if not isinstance(field, GridField) or field.potential is None:
             raise ValueError("quantity='potential' needs a field made from a potential")
@@ -85,6 +88,7 @@ def trajectories(
     background: str = "speed",
     arrows: bool = True,
     ax=None,
+    time: float = 0.0,
 ):
     """Paths over a colour map of the field (Fig. 3 of the paper).
 
@@ -100,12 +104,13 @@ def trajectories(
         background: ``"speed"`` (|f|) or ``"potential"`` (U).
         arrows: overlay the direction of f.
         ax: an Axes to draw on (default: a new figure).
+        time: the time at which an unsteady field is drawn (the paths' own times differ).
 
     Returns:
         The Figure.
     """
     figure, ax = _axes(ax)
-    x, y, values = field_background(field, domain, quantity=background)
+    x, y, values = field_background(field, domain, quantity=background, time=time)
     image = ax.imshow(values, origin="lower", extent=_extent(domain), cmap="cividis",
                       aspect="equal", interpolation="bilinear")
     figure.colorbar(image, ax=ax, shrink=0.85,
@@ -113,7 +118,7 @@ def trajectories(
     if arrows:
         step = max(len(x) // 14, 1)
         gx, gy = np.meshgrid(x[::step], y[::step], indexing="xy")
-        f = np.asarray(field(np.stack([gx, gy], -1).astype(np.float32)))
+        f = np.asarray(dynamics.drift(field, np.stack([gx, gy], -1).astype(np.float32), time))
         ax.quiver(gx, gy, f[..., 0], f[..., 1], color="white", alpha=0.5, width=0.003)
     for i, path in enumerate(paths):
         path = np.asarray(path)

@@ -10,6 +10,8 @@ simulation), episodes and live agent-steps per second, and seconds.
     python benchmarks/train_grf.py [--presets grf4-I grf4-II] [--seeds 20] [--updates 800]
     python benchmarks/train_grf.py --presets taylor-green cylinder-detour   # any preset/world
     python benchmarks/train_grf.py --presets taylor-green --observation flow target  # senses
+    python benchmarks/train_grf.py --presets taylor-green --observation flow target \
+        --start-box 0 3 0 3 --unseen 64   # random starts, judged from starts never trained
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
     python benchmarks/train_grf.py --exploration  # where random and held headings go
 """
@@ -106,6 +108,38 @@ def _exploration(name: str, episodes: int = 500) -> None:
           f"/ {np.mean(times <= limit / 2):.0%} of the domain (from the start: {reach.time:.2f})")
 
 
+def _unseen(result, params, count: int) -> None:
+    """Greedy flights from ``count`` random starts (drawn apart from training's), judged by
+    the time-to-reach map of HJ's front from the target (a claim of the grid, to 0.1% on
+    smooth flows; a re-flown learned time below it would be the grid's error)."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    rng = np.random.default_rng(12345)
+    lower = np.array([params.domain[0], params.domain[2]])
+    upper = np.array([params.domain[1], params.domain[3]])
+    points = lower + rng.uniform(size=(4 * count, 2)) * (upper - lower)
+    keep = np.linalg.norm(points - np.asarray(params.target), axis=1) > 3 * params.target_radius
+    if params.obstacles:
+        from apnjax import obstacles as shapes
+
+        keep &= np.asarray(shapes.signed_distance(params.obstacles, points)) > 0.1
+    points = points[keep][:count]
+    away = apnjax.evaluation.from_starts(result, points)
+    reach = optimal.hj(params.field, params.domain, params.start, params.target,
+                       radius=float(params.target_radius), obstacles=params.obstacles,
+                       front="target", max_time=params.max_steps * float(params.dt))
+    times = np.where(np.isfinite(reach.arrival_times), reach.arrival_times, np.nan)
+    optimum = RegularGridInterpolator((reach.x, reach.y), times)(points)
+    reflown = away.reflown_time
+    gaps = reflown / optimum[None, :] - 1.0
+    arrived = np.isfinite(reflown)
+    print(f"  from {len(points)} unseen starts: {arrived.mean():.1%} of (seed, start) flights "
+          f"arrive re-flown; median gap to HJ's map {100 * np.nanmedian(gaps[arrived]):+.1f}% "
+          f"(quartiles {100 * np.nanpercentile(gaps[arrived], 25):+.1f}% / "
+          f"{100 * np.nanpercentile(gaps[arrived], 75):+.1f}%); best seed arrives from "
+          f"{arrived.mean(axis=1).max():.0%} of them")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["grf4-I", "grf4-II"])
@@ -116,6 +150,11 @@ def main() -> None:
     parser.add_argument("--exploration", action="store_true")
     parser.add_argument("--observation", nargs="+", default=["cell"],
                         help="what the agent sees (EnvParams.observation), e.g. flow target")
+    parser.add_argument("--start-box", nargs=4, type=float, default=None,
+                        help="train from random starts in this box (EnvParams.start_box)")
+    parser.add_argument("--unseen", type=int, default=0,
+                        help="also fly every seed from this many random starts (steady "
+                             "fields), judged by HJ's time-to-reach map")
     args = parser.parse_args()
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs")
     if args.exploration:
@@ -132,7 +171,9 @@ def main() -> None:
           "fastest seed's gap | episodes / seed | live agent-steps/s | s |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name in args.presets:
-        params = dataclasses.replace(apnjax.preset(name).env, observation=observation)
+        params = dataclasses.replace(apnjax.preset(name).env, observation=observation,
+                                     start_box=None if args.start_box is None
+                                     else tuple(args.start_box))
         best = optimal.certified(params.field, params.domain, params.start, params.target,
                                  radius=float(params.target_radius), obstacles=params.obstacles)
         cfg = config.fast(params, n_updates=args.updates, curve_every=20,
@@ -140,6 +181,8 @@ def main() -> None:
         started = time.perf_counter()
         result = apnjax.train(cfg, seeds=args.seeds, progress=False)
         seconds = time.perf_counter() - started
+        senses = "" if observation == ("cell",) else "_" + "-".join(observation)
+        apnjax.save(result, f"train_grf_{name}{senses}.apnjax")
         judged = apnjax.evaluate(result, reference=(best.time, best.path))
         reflown = np.asarray(judged.reflown_time, dtype=np.float64)
         arrived = reflown[np.isfinite(reflown)]
@@ -152,8 +195,8 @@ def main() -> None:
               f"{arrived.size}/{args.seeds} | {median:.3f} | {best.time:.3f}{mark} | {gap} | "
               f"{fastest} | {summary.episodes:,.0f} | {summary.steps_per_second:,.0f} | "
               f"{seconds:.0f} |")
-        senses = "" if observation == ("cell",) else "_" + "-".join(observation)
-        apnjax.save(result, f"train_grf_{name}{senses}.apnjax")
+        if args.unseen:
+            _unseen(result, params, args.unseen)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ pytest.importorskip("ipykernel")
 from apnjax import optimal, preset  # noqa: E402
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
-NAMES = ("discretisation_convergence", "k_sweep", "noise", "quickstart")
+NAMES = ("discretisation_convergence", "flows", "k_sweep", "noise", "quickstart")
 
 
 def _read(name):
@@ -57,6 +57,19 @@ def test_quickstart_runs_and_reports_the_exact_optimum(tmp_path, monkeypatch):
     assert f"T* = {optimum.time:.4f}" in text
     assert len(re.findall(r"^seed +\d+: reached", text, flags=re.M)) == 2  # tiny: 2 seeds
     assert _images(notebook) == 4  # paths, learning curves, policy map, Fig. 3a
+
+
+def test_flows_runs_a_row_per_observation_and_draws_the_world(tmp_path, monkeypatch):
+    notebook = _run("flows", tmp_path, monkeypatch)
+    text = _text(notebook)
+    rows = re.findall(r"^\| (taylor-green|double-gyre) \| (cell|local flow \+ target) \| "
+                      r"(\d+)/2 \|", text, flags=re.M)
+    # Tiny: the double gyre with both observations, 2 seeds each.
+    assert [row[:2] for row in rows] == [("double-gyre", "cell"),
+                                         ("double-gyre", "local flow + target")]
+    assert re.search(r"^double-gyre: certified T\* = \d\.\d{4} .*steady field: False$", text,
+                     flags=re.M)
+    assert _images(notebook) == 1
 
 
 # In the slow suite: the noise notebook (its figure's API, noise_comparison, is tested in the

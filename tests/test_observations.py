@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import apnjax
-from apnjax import config, env, obstacles
+from apnjax import config, env, evaluation, obstacles
 from apnjax.agents import cell_batch, sample_batch
 
 ALL_SENSES = ("position", "flow", "flow_gradient", "target", "time")
@@ -125,9 +125,19 @@ def test_the_ppo_surrogate_of_single_samples_is_the_policy_gradient_at_ratio_one
 
 
 def test_training_on_local_senses_runs_and_its_greedy_path_is_an_environment_flight():
-    params = _crossing(observation=("flow", "target"))
+    # Random starts over the whole domain in training; evaluation from the fixed start.
+    params = _crossing(observation=("flow", "target"), start_box=(0.0, 3.0, 0.0, 3.0))
     cfg = config.fast(params, n_updates=4, curve_every=2, n_envs=16, n_steps=8)
     result = apnjax.train(cfg, seeds=2, progress=False)
+    np.testing.assert_allclose(np.asarray(result.greedy.positions)[:, 0], [params.start] * 2)
+    # Greedy flights from other starts; from the fixed start they are the training's own.
+    starts = np.array([params.start, (1.5, 0.2), (2.9, 0.1)])
+    away = evaluation.from_starts(result, starts)
+    assert away.reached.shape == (2, 3) and away.reflown_time.shape == (2, 3)
+    np.testing.assert_allclose(away.arrival_time[:, 0], np.asarray(result.arrival_time),
+                               rtol=1e-6)
+    with pytest.raises(ValueError, match=r"starts\[1\]"):
+        evaluation.from_starts(result, [(0.1, 0.1), (5.0, 0.0)])
     assert np.all(np.isfinite(np.asarray(result.curves.mean_return)[:, -1])
                   | np.isnan(np.asarray(result.curves.mean_return)[:, -1]))
     # The greedy trajectory is what the environment flies for its actions.

@@ -160,6 +160,12 @@ def current_rows(variables, cells: Array) -> tuple[Array, dict]:
     return deferred_rows(rows, cells, variables["deferred"]["lookup"]), rest
 
 
+def batch_ndim(variables) -> int:
+    """How many leading batch axes (seeds, sweep values) an actor's variables carry: those
+    before its output layer's (width, n_headings) kernel, cell table or not."""
+    return variables["params"]["logits"]["kernel"].ndim - 2
+
+
 def table(variables) -> Array:
     """The cell table (first-layer kernel, shape (n_cells, width)) of a network's variables."""
     return variables["params"]["lookup"]["kernel"]
@@ -190,9 +196,9 @@ def with_rows(module: nn.Module, variables, cells: Array) -> tuple[nn.Module, di
     return module.clone(n_cells=cells.shape[0]), with_table(variables, rows)
 
 
-def greedy_rollout(actor: Actor, actor_params, env_params: environment.EnvParams,
-                   key: Array | None = None):
-    """Runs the greedy (argmax) policy once from the start.
+def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvParams,
+                   key: Array | None = None, start: Array | None = None):
+    """Runs the greedy (argmax) policy once from the start (or from ``start``).
 
     Args:
         actor: the policy network.
@@ -200,6 +206,7 @@ def greedy_rollout(actor: Actor, actor_params, env_params: environment.EnvParams
         env_params: the environment.
         key: the episode's PRNG key (default ``jax.random.key(0)``); only a noisy
             environment reads it.
+        start: (2,) where it starts (default ``env_params.start``).
 
     Returns:
         An ``apnjax.env.Trajectory`` (the episode limit ends a policy that cycles).
@@ -208,4 +215,5 @@ def greedy_rollout(actor: Actor, actor_params, env_params: environment.EnvParams
         del key
         return jnp.argmax(actor.apply(actor_params, obs)).astype(jnp.int32)
 
-    return environment.rollout(jax.random.key(0) if key is None else key, env_params, policy)
+    return environment.rollout(jax.random.key(0) if key is None else key, env_params, policy,
+                               start)
