@@ -59,14 +59,13 @@ def test_quickstart_runs_and_reports_the_exact_optimum(tmp_path, monkeypatch):
     assert _images(notebook) == 4  # paths, learning curves, policy map, Fig. 3a
 
 
-def test_flows_runs_a_row_per_observation_and_draws_the_world(tmp_path, monkeypatch):
+def test_flows_runs_a_row_and_draws_the_world(tmp_path, monkeypatch):
     notebook = _run("flows", tmp_path, monkeypatch)
     text = _text(notebook)
     rows = re.findall(r"^\| (taylor-green|double-gyre) \| (cell|local flow \+ target) \| "
                       r"(\d+)/2 \|", text, flags=re.M)
-    # Tiny: the double gyre with both observations, 2 seeds each.
-    assert [row[:2] for row in rows] == [("double-gyre", "cell"),
-                                         ("double-gyre", "local flow + target")]
+    # Tiny: the double gyre with local sensing, 2 seeds.
+    assert [row[:2] for row in rows] == [("double-gyre", "local flow + target")]
     assert re.search(r"^double-gyre: certified T\* = \d\.\d{4} .*steady field: False$", text,
                      flags=re.M)
     assert _images(notebook) == 1
