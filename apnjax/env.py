@@ -1,7 +1,9 @@
 """The navigation environment of the paper, gymnax-style and pure.
 
 Continuous dynamics, discrete observation: the particle moves in continuous space under
-dr/dt = v0 n(psi) + f(r), and the agent sees only the index of the grid cell that holds r.
+dr/dt = v0 n(psi) + f(r, t), and the agent sees only the index of the grid cell that holds r
+(the paper's observation; ``EnvParams.observation`` offers a vector of local senses instead,
+and ``EnvParams.start_box`` random starts).
 Each step the agent picks one of ``n_headings`` headings psi = 2 pi m / n_headings, keeps it
 for a time ``dt`` and receives ``reward_step``; reaching the target ball adds ``reward_goal``
 and leaving the domain or hitting an obstacle adds the boundary penalty

@@ -84,6 +84,23 @@ class Resolution(NamedTuple):
     max_speed: float
 
 
+def _grid_resolution(values, spacing, k, component_axis: int) -> Resolution | None:
+    """The smallest node spacing and the largest k |f| over gridded values whose
+    ``component_axis`` holds (f_x, f_y); None if any of them is traced."""
+    values, spacing, k = (_checks.concrete(v) for v in (values, spacing, k))
+    if values is None or spacing is None or k is None:
+        return None
+    fx, fy = np.moveaxis(values.astype(np.float64), component_axis, 0)
+    return Resolution(spacing=float(np.min(spacing)),
+                      max_speed=float(np.max(np.abs(k)) * np.hypot(fx, fy).max()))
+
+
+def _node_coordinates(shape, lower, spacing) -> tuple[Array, Array]:
+    nx, ny = shape
+    lower, spacing = jnp.asarray(lower), jnp.asarray(spacing)
+    return lower[0] + spacing[0] * jnp.arange(nx), lower[1] + spacing[1] * jnp.arange(ny)
+
+
 def _components(fx: Array, fy: Array) -> Array:
     return jnp.stack(jnp.broadcast_arrays(fx, fy), axis=-1)
 
@@ -243,19 +260,11 @@ class GridField(Field):
 
     def resolution(self) -> Resolution | None:
         """The node spacing and the largest |f| on the nodes (None if values are traced)."""
-        values, spacing, k = (_checks.concrete(v) for v in (self.values, self.spacing, self.k))
-        if values is None or spacing is None or k is None:
-            return None
-        magnitude = np.hypot(values[0].astype(np.float64), values[1].astype(np.float64))
-        return Resolution(
-            spacing=float(np.min(spacing)), max_speed=float(np.max(np.abs(k)) * magnitude.max())
-        )
+        return _grid_resolution(self.values, self.spacing, self.k, component_axis=0)
 
     def node_coordinates(self) -> tuple[Array, Array]:
         """Returns the 1-D node coordinates (x of shape (nx,), y of shape (ny,))."""
-        nx, ny = self.shape
-        lower, spacing = jnp.asarray(self.lower), jnp.asarray(self.spacing)
-        return lower[0] + spacing[0] * jnp.arange(nx), lower[1] + spacing[1] * jnp.arange(ny)
+        return _node_coordinates(self.shape, self.lower, self.spacing)
 
     def _interpolate(self, grid: Array, r: Array) -> Array:
         coordinates = (r - jnp.asarray(self.lower)) / jnp.asarray(self.spacing)
@@ -392,19 +401,11 @@ class GridSeries(Field):
 
     def resolution(self) -> Resolution | None:
         """The node spacing and the largest |f| over all snapshots (None if traced)."""
-        values, spacing, k = (_checks.concrete(v) for v in (self.values, self.spacing, self.k))
-        if values is None or spacing is None or k is None:
-            return None
-        magnitude = np.hypot(values[:, 0].astype(np.float64), values[:, 1].astype(np.float64))
-        return Resolution(
-            spacing=float(np.min(spacing)), max_speed=float(np.max(np.abs(k)) * magnitude.max())
-        )
+        return _grid_resolution(self.values, self.spacing, self.k, component_axis=1)
 
     def node_coordinates(self) -> tuple[Array, Array]:
         """Returns the 1-D node coordinates (x of shape (nx,), y of shape (ny,))."""
-        nx, ny = self.shape
-        lower, spacing = jnp.asarray(self.lower), jnp.asarray(self.spacing)
-        return lower[0] + spacing[0] * jnp.arange(nx), lower[1] + spacing[1] * jnp.arange(ny)
+        return _node_coordinates(self.shape, self.lower, self.spacing)
 
     def _time_coordinate(self, t) -> Array:
         """The fractional snapshot index of time t, clipped to the series."""
