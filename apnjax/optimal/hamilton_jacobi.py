@@ -138,6 +138,29 @@ def _particle_dynamics(field: Field, v0, obstacles=(), reverse=False):
     return Particle()
 
 
+def _tube_problem(field, v0, lower, upper, center, radius, shape, accuracy, obstacles=(),
+                  reverse=False):
+    """The grid, dynamics, solver settings and initial V = |r - center| - radius of a
+    reachable tube, and the obstacles' state constraint (None without obstacles)."""
+    import hj_reachability
+
+    grid = hj_reachability.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj_reachability.sets.Box(lower, upper), shape
+    )
+    particle = _particle_dynamics(field, v0, obstacles, reverse=reverse)
+    settings = hj_reachability.SolverSettings.with_accuracy(
+        accuracy, hamiltonian_postprocessor=hj_reachability.solver.backwards_reachable_tube
+    )
+    values = jnp.linalg.norm(grid.states - center, axis=-1) - radius
+    avoid = None
+    if obstacles:
+        # A state constraint: V >= -(distance to the nearest obstacle), positive inside one,
+        # so the front never enters an obstacle (reach-avoid).
+        avoid = -obstacle_shapes.signed_distance(obstacles, grid.states)
+        values = jnp.maximum(values, avoid)
+    return grid, particle, settings, values, avoid
+
+
 @functools.partial(jax.jit, static_argnames=("shape", "accuracy", "forward"))
 def _time_to_reach(field, v0, lower, upper, seed_center, seed_radius, goal, seed_time,
                    max_time, shape, accuracy, obstacles=(), forward=False):
@@ -152,21 +175,8 @@ def _time_to_reach(field, v0, lower, upper, seed_center, seed_radius, goal, seed
     arrived there (nx, ny, 2; zero where it never did) and the first time a goal point was
     reached.
     """
-    import hj_reachability
-
-    grid = hj_reachability.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj_reachability.sets.Box(lower, upper), shape
-    )
-    particle = _particle_dynamics(field, v0, obstacles, reverse=forward)
-    settings = hj_reachability.SolverSettings.with_accuracy(
-        accuracy, hamiltonian_postprocessor=hj_reachability.solver.backwards_reachable_tube
-    )
-    values = jnp.linalg.norm(grid.states - seed_center, axis=-1) - seed_radius
-    if obstacles:
-        # A state constraint: V >= -(distance to the nearest obstacle), positive inside one,
-        # so the front never enters an obstacle (reach-avoid).
-        avoid = -obstacle_shapes.signed_distance(obstacles, grid.states)
-        values = jnp.maximum(values, avoid)
+    grid, particle, settings, values, avoid = _tube_problem(
+        field, v0, lower, upper, seed_center, seed_radius, shape, accuracy, obstacles, forward)
     inside = values <= 0
     arrival = jnp.where(inside, seed_time, jnp.inf)
     normal = jnp.where(inside[..., None], grid.grad_values(values), 0.0)
@@ -280,19 +290,8 @@ def _deadline_headings(field, v0, lower, upper, center, radius, start, deadline,
     diverge from the start and never steer back). Returns the headings at ``snapshots``
     times deadline * (1 - k / (snapshots - 1)), (snapshots, 2, nx, ny), and V(start, 0).
     """
-    import hj_reachability
-
-    grid = hj_reachability.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj_reachability.sets.Box(lower, upper), shape
-    )
-    particle = _particle_dynamics(field, v0, obstacles)
-    settings = hj_reachability.SolverSettings.with_accuracy(
-        accuracy, hamiltonian_postprocessor=hj_reachability.solver.backwards_reachable_tube
-    )
-    values = jnp.linalg.norm(grid.states - center, axis=-1) - radius
-    if obstacles:
-        avoid = -obstacle_shapes.signed_distance(obstacles, grid.states)
-        values = jnp.maximum(values, avoid)
+    grid, particle, settings, values, avoid = _tube_problem(
+        field, v0, lower, upper, center, radius, shape, accuracy, obstacles)
 
     def descent(values):
         return -jnp.moveaxis(grid.grad_values(values), -1, 0)
