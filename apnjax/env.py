@@ -3,7 +3,7 @@
 Continuous dynamics, discrete observation: the particle moves in continuous space under
 dr/dt = v0 n(psi) + f(r, t), and the agent sees only the index of the grid cell that holds r
 (the paper's observation; ``EnvParams.observation`` offers a vector of local senses instead,
-and ``EnvParams.start_box`` random starts).
+``EnvParams.start_box`` random starts and ``EnvParams.target_box`` random targets).
 Each step the agent picks one of ``n_headings`` headings psi = 2 pi m / n_headings, keeps it
 for a time ``dt`` and receives ``reward_step``; reaching the target ball adds ``reward_goal``
 and leaving the domain or hitting an obstacle adds the boundary penalty
@@ -100,6 +100,12 @@ class EnvParams:
             starts at a point drawn uniformly from it (from the reset's key; outside the
             target ball and obstacles, else at ``start``), so that a policy learns to
             navigate from anywhere; ``start`` stays the evaluation's start.
+        target_box: (x_min, x_max, y_min, y_max) or None (default). With a box every episode
+            draws its own target centre uniformly from it (from the reset's key; at least
+            ``target_radius`` clear of every obstacle and outside the start's reach of one
+            radius, else at ``target``) and carries it in ``EnvState.target``; the agent
+            must then sense it (``"target"`` in ``observation``). ``target`` stays the
+            evaluation's target.
     """
 
     field: Field
@@ -124,6 +130,7 @@ class EnvParams:
     obstacles: Any = ()
     observation: tuple[str, ...] = static(default=("cell",))
     start_box: Any = None
+    target_box: Any = None
 
     @property
     def sees_cell(self) -> bool:
@@ -151,6 +158,9 @@ class EnvParams:
         _checks.integer_at_least("max_steps", self.max_steps, 1)
         object.__setattr__(self, "obstacles", obstacle_shapes.check(self.obstacles))
         _check_observation(self.observation)
+        if self.target_box is not None and "target" not in self.observation:
+            raise ValueError("target_box draws a target per episode, which the agent must sense: "
+                             f"add 'target' to observation (got {self.observation!r})")
         if self.substeps is None:
             substeps = self._resolving_substeps(required=True)
             if self.stochastic:
@@ -181,8 +191,9 @@ class EnvParams:
             _checks.point_in_box("start", self.start, lower, upper)
             _checks.point_in_box("target", self.target, lower, upper)
             obstacle_shapes.check_outside("start", self.start, self.obstacles)
-            if self.start_box is not None:
-                _check_start_box(self.start_box, lower, upper)
+            for name in ("start_box", "target_box"):
+                if getattr(self, name) is not None:
+                    _check_box(name, getattr(self, name), lower, upper)
             obstacle_shapes.check_outside("target", self.target, self.obstacles)
             start, target = _checks.concrete(self.start), _checks.concrete(self.target)
             radius = _checks.concrete(self.target_radius)
@@ -289,17 +300,28 @@ class EnvState(NamedTuple):
         position: r, shape (2,); at arrival, the point where the path entered the target ball.
         step: number of steps taken (int32).
         time: elapsed continuous time; at arrival, the exact arrival time.
+        target: the episode's target centre (2,) where it is not ``params.target`` (drawn
+            from ``params.target_box``, or given to an evaluation flight); None (no leaf)
+            otherwise, so fixed-target environments carry nothing extra.
     """
 
     position: Array
     step: Array
     time: Array
+    target: Array | None = None
+
+
+def episode_target(state: EnvState, params: EnvParams) -> Array:
+    """The centre of the ball ``state``'s episode is heading for (float32 (2,))."""
+    if state.target is not None:
+        return state.target
+    return jnp.asarray(params.target, dtype=jnp.float32)
 
 
 OBSERVATIONS = ("cell", "position", "flow", "flow_gradient", "target", "time")
 _SENSE_SIZES = {"position": 2, "flow": 2, "flow_gradient": 4, "target": 2, "time": 1}
-# Random starts are drawn this many times; the first outside the target and the obstacles
-# is taken (else the fixed start).
+# Random starts and targets are drawn this many times; the first outside the target and the
+# obstacles is taken (else the fixed one).
 _START_DRAWS = 16
 
 
@@ -320,14 +342,14 @@ def _check_observation(observation) -> None:
                          f"got {observation!r}")
 
 
-def _check_start_box(box, lower, upper) -> None:
+def _check_box(name, box, lower, upper) -> None:
     values = np.asarray(box, dtype=np.float64)
     if values.shape != (4,) or not np.all(np.isfinite(values)):
-        raise ValueError(f"start_box must be (x_min, x_max, y_min, y_max), got {box!r}")
+        raise ValueError(f"{name} must be (x_min, x_max, y_min, y_max), got {box!r}")
     if not (values[1] > values[0] and values[3] > values[2]):
-        raise ValueError(f"start_box must have x_max > x_min and y_max > y_min, got {box!r}")
+        raise ValueError(f"{name} must have x_max > x_min and y_max > y_min, got {box!r}")
     if np.any(values[[0, 2]] < lower) or np.any(values[[1, 3]] > upper):
-        raise ValueError(f"start_box {tuple(values)} must lie inside the domain "
+        raise ValueError(f"{name} {tuple(values)} must lie inside the domain "
                          f"{(lower[0], upper[0], lower[1], upper[1])}")
 
 
@@ -353,8 +375,7 @@ def observe(state: EnvState, params: EnvParams) -> Array:
             jacobian = jax.jacfwd(lambda q: dynamics.drift(params.field, q, state.time))(r)
             senses.append((jacobian * params.cell_size()[None, :]).reshape(4) / params.v0)
         elif name == "target":
-            target = jnp.asarray(params.target, dtype=jnp.float32)
-            senses.append((target - r) / jnp.linalg.norm(upper - lower))
+            senses.append((episode_target(state, params) - r) / jnp.linalg.norm(upper - lower))
         else:  # time
             senses.append(jnp.reshape(state.time / (params.max_steps * params.dt), (1,)))
     return jnp.concatenate(senses).astype(jnp.float32)
@@ -402,30 +423,48 @@ def heading_of(action: Array, params: EnvParams) -> Array:
 
 
 def reset(key: Array, params: EnvParams) -> tuple[Array, EnvState]:
-    """Starts an episode at ``params.start``, or at a random point of ``params.start_box``.
+    """Starts an episode at ``params.start`` (or at a random point of ``params.start_box``)
+    for the target ``params.target`` (or a random one of ``params.target_box``).
 
     Args:
-        key: PRNG key (read only with a ``start_box``; it keeps the gymnax signature).
+        key: PRNG key (read only with a ``start_box`` or a ``target_box``; it keeps the
+            gymnax signature).
         params: the environment.
 
     Returns:
         (obs, state): the observation (``observe``) and the initial state.
     """
-    position = jnp.asarray(params.start, dtype=jnp.float32)
+    start = jnp.asarray(params.start, dtype=jnp.float32)
+    target = jnp.asarray(params.target, dtype=jnp.float32)
+    drawn_target = None
+    if params.target_box is not None:
+        # A drawn target must leave the fixed start outside its ball; a drawn start is kept
+        # clear of the drawn target below.
+        fixed_start = None if params.start_box is not None else start
+        drawn_target = _draw_point(jax.random.fold_in(key, 1), params.target_box, params, target,
+                                      clearance=params.target_radius, avoid=fixed_start)
+        target = drawn_target
+    position = start
     if params.start_box is not None:
-        position = _random_start(key, params, position)
-    state = EnvState(position=position, step=jnp.int32(0), time=jnp.float32(0.0))
+        position = _draw_point(key, params.start_box, params, start, clearance=0.0,
+                               avoid=target)
+    state = EnvState(position=position, step=jnp.int32(0), time=jnp.float32(0.0),
+                     target=drawn_target)
     return observe(state, params), state
 
 
-def _random_start(key: Array, params: EnvParams, fallback: Array) -> Array:
-    box = jnp.asarray(params.start_box, dtype=jnp.float32)
+def _draw_point(key: Array, box, params: EnvParams, fallback: Array, clearance,
+                avoid: Array | None) -> Array:
+    """The first of ``_START_DRAWS`` uniform points of ``box`` that lies ``clearance`` clear
+    of every obstacle and more than a target radius from ``avoid``; else ``fallback``."""
+    box = jnp.asarray(box, dtype=jnp.float32)
     lower, upper = box[jnp.array([0, 2])], box[jnp.array([1, 3])]
     points = lower + jax.random.uniform(key, (_START_DRAWS, 2)) * (upper - lower)
-    target = jnp.asarray(params.target, dtype=jnp.float32)
-    free = jnp.linalg.norm(points - target, axis=-1) > params.target_radius
+    free = jnp.ones(_START_DRAWS, bool)
+    if avoid is not None:
+        free &= jnp.linalg.norm(points - avoid, axis=-1) > params.target_radius
     if params.obstacles:
-        free &= obstacle_shapes.signed_distance(params.obstacles, points) > 0.0
+        free &= obstacle_shapes.signed_distance(params.obstacles, points) > clearance
     first = jnp.argmax(free)
     return jnp.where(free[first], points[first], fallback)
 
@@ -480,7 +519,7 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     """
     psi = heading_of(action, params)
     h = params.dt / params.substeps
-    target = jnp.asarray(params.target, dtype=jnp.float32)
+    target = episode_target(state, params)
     if params.stochastic:
         def kick(diffusion):
             return jnp.sqrt(2.0 * h * (0.0 if diffusion is None else diffusion))
@@ -543,7 +582,8 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
     )
     used = jnp.where(arrived, fraction, 1.0)
     next_state = EnvState(
-        position=position, step=state.step + 1, time=state.time + used * params.dt
+        position=position, step=state.step + 1, time=state.time + used * params.dt,
+        target=state.target,
     )
     step_cost = params.reward_step * (used if params.charge_partial_step else 1.0)
     terminated = arrived | left
@@ -595,15 +635,19 @@ class Trajectory(NamedTuple):
         return jnp.where(self.arrived, self.time, jnp.inf)
 
 
-def _episode(key: Array, params: EnvParams, choose, inputs, limit, start=None) -> Trajectory:
+def _episode(key: Array, params: EnvParams, choose, inputs, limit, start=None,
+             target=None) -> Trajectory:
     """The masked episode scan shared by ``rollout``, ``replay`` and ``fly_feedback``.
 
     ``choose(policy_key, obs, state, input)`` gives each step's action; steps after the end,
     or beyond ``limit``, are held and recorded as dead. The episode starts at ``start``
-    (default ``params.start``, also with a ``start_box``: these are evaluations).
+    (default ``params.start``, also with a ``start_box``: these are evaluations) and heads
+    for ``target`` (default ``params.target``, also with a ``target_box``).
     """
     start = jnp.asarray(params.start if start is None else start, dtype=jnp.float32)
-    state = EnvState(position=start, step=jnp.int32(0), time=jnp.float32(0.0))
+    if target is not None:
+        target = jnp.asarray(target, dtype=jnp.float32)
+    state = EnvState(position=start, step=jnp.int32(0), time=jnp.float32(0.0), target=target)
     obs = observe(state, params)
 
     def one_step(carry, scanned):
@@ -640,7 +684,7 @@ def _episode(key: Array, params: EnvParams, choose, inputs, limit, start=None) -
     )
 
 
-def rollout(key: Array, params: EnvParams, policy, start=None) -> Trajectory:
+def rollout(key: Array, params: EnvParams, policy, start=None, target=None) -> Trajectory:
     """Runs one episode with ``policy(key, obs) -> action`` for up to ``max_steps`` steps.
 
     A fixed-length ``lax.scan``: after the episode ends the state is held and nothing more
@@ -653,6 +697,8 @@ def rollout(key: Array, params: EnvParams, policy, start=None) -> Trajectory:
         start: (2,) where the episode starts (default ``params.start``, also when the
             environment draws training starts from a ``start_box``): e.g. points a policy
             never trained from.
+        target: (2,) the target ball's centre (default ``params.target``, also when the
+            environment draws training targets from a ``target_box``).
 
     Returns:
         A ``Trajectory``.
@@ -661,7 +707,7 @@ def rollout(key: Array, params: EnvParams, policy, start=None) -> Trajectory:
         return policy(policy_key, obs)
 
     no_inputs = jnp.zeros(params.max_steps, jnp.int32)
-    return _episode(key, params, choose, no_inputs, params.max_steps, start)
+    return _episode(key, params, choose, no_inputs, params.max_steps, start, target)
 
 
 def fly_feedback(key: Array, params: EnvParams, policy) -> Trajectory:
@@ -685,7 +731,7 @@ def fly_feedback(key: Array, params: EnvParams, policy) -> Trajectory:
 
 
 def replay(params: EnvParams, actions: Array, length=None, key: Array | None = None,
-           start=None):
+           start=None, target=None):
     """Flies a given action sequence from the start (open loop), e.g. a learned path again.
 
     Args:
@@ -696,6 +742,7 @@ def replay(params: EnvParams, actions: Array, length=None, key: Array | None = N
             here ends without arriving.
         key: PRNG key for the environment steps (default ``jax.random.key(0)``).
         start: (2,) where the flight starts (default ``params.start``).
+        target: (2,) the target ball's centre (default ``params.target``).
 
     Returns:
         A ``Trajectory``.
@@ -709,7 +756,8 @@ def replay(params: EnvParams, actions: Array, length=None, key: Array | None = N
     actions = jnp.pad(actions, (0, params.max_steps - actions.shape[0]))
     limit = params.max_steps if length is None else length
     key = jax.random.key(0) if key is None else key
-    return _episode(key, params, lambda _, __, ___, given: given, actions, limit, start)
+    return _episode(key, params, lambda _, __, ___, given: given, actions, limit, start,
+                    target)
 
 
 class IntegrationError(NamedTuple):

@@ -222,6 +222,8 @@ class StartsEvaluation(NamedTuple):
 
     Attributes:
         starts: (n, 2) the start points.
+        targets: (n, 2) the target centre of each flight (the environment's ``target``
+            unless others were given).
         reached: (seeds, n) whether each seed's greedy path from each start arrives.
         arrival_time: (seeds, n) its exact arrival time in the environment (inf: not).
         reflown_time: (seeds, n) the same actions flown again ``refinement`` times finer
@@ -229,24 +231,39 @@ class StartsEvaluation(NamedTuple):
     """
 
     starts: np.ndarray
+    targets: np.ndarray
     reached: np.ndarray
     arrival_time: np.ndarray
     reflown_time: np.ndarray
 
 
 @jax.jit
-def _from_starts(params, starts, cfg: TrainConfig, fine: environment.EnvParams):
+def _from_starts(params, starts, targets, cfg: TrainConfig, fine: environment.EnvParams):
     actor = cell_batch.networks_for(cfg).actor
 
-    def one(variables, start):
-        greedy = networks.greedy_rollout(actor, variables, cfg.env, start=start)
-        again = environment.replay(fine, greedy.actions, greedy.length, start=start)
+    def one(variables, start, target):
+        greedy = networks.greedy_rollout(actor, variables, cfg.env, start=start, target=target)
+        again = environment.replay(fine, greedy.actions, greedy.length, start=start,
+                                   target=target)
         return greedy.arrived, greedy.arrival_time, again.arrival_time
 
-    return jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(params, starts)
+    over_points = jax.vmap(one, in_axes=(None, 0, 0))
+    return jax.vmap(over_points, in_axes=(0, None, None))(params, starts, targets)
 
 
-def from_starts(result: TrainResult, starts, refinement: int = 16) -> StartsEvaluation:
+def _points(name, values, cfg: TrainConfig) -> np.ndarray:
+    points = np.asarray(values, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2 or not len(points):
+        raise ValueError(f"{name} must be an array (n, 2) of points, got shape {points.shape}")
+    lower = np.array([cfg.env.domain[0], cfg.env.domain[2]], dtype=np.float64)
+    upper = np.array([cfg.env.domain[1], cfg.env.domain[3]], dtype=np.float64)
+    for index, point in enumerate(points):
+        _checks.point_in_box(f"{name}[{index}]", point, lower, upper)
+    return points
+
+
+def from_starts(result: TrainResult, starts, refinement: int = 16,
+                targets=None) -> StartsEvaluation:
     """Flies every seed's greedy policy from each of ``starts`` (e.g. points it never trained
     from: a policy trained with ``EnvParams.start_box`` should navigate from anywhere), and
     each path again ``refinement`` times finer, as ``evaluate`` does from the start.
@@ -255,26 +272,42 @@ def from_starts(result: TrainResult, starts, refinement: int = 16) -> StartsEval
         result: a ``TrainResult`` (leading seed axis).
         starts: (n, 2) start points inside the domain.
         refinement: the re-flight's substeps per environment substep (>= 1).
+        targets: (n, 2) a target centre for each start (a policy trained with a
+            ``target_box`` senses it), or None (default): the environment's ``target``.
 
     Returns:
         A ``StartsEvaluation``.
 
     Raises:
-        ValueError: ``starts`` not of shape (n, 2), or a start outside the domain.
+        ValueError: ``starts`` or ``targets`` not of shape (n, 2) (the same n), a point
+            outside the domain, a start inside its target's ball, or targets for a policy
+            that does not sense the target.
     """
     _checks.integer_at_least("refinement", refinement, 1)
     cfg = result.config
-    points = np.asarray(starts, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 2 or not len(points):
-        raise ValueError(f"starts must be an array (n, 2) of points, got shape {points.shape}")
-    lower = np.array([cfg.env.domain[0], cfg.env.domain[2]], dtype=np.float64)
-    upper = np.array([cfg.env.domain[1], cfg.env.domain[3]], dtype=np.float64)
-    for index, point in enumerate(points):
-        _checks.point_in_box(f"starts[{index}]", point, lower, upper)
+    points = _points("starts", starts, cfg)
+    if targets is None:
+        goals = np.broadcast_to(np.asarray(cfg.env.target, np.float64), points.shape).copy()
+    else:
+        if "target" not in cfg.env.observation:
+            raise ValueError("targets other than the environment's need a policy that senses "
+                             f"the target; this one observes {cfg.env.observation!r}")
+        goals = _points("targets", targets, cfg)
+        if goals.shape != points.shape:
+            raise ValueError(f"targets must pair with starts: shape {goals.shape} for starts "
+                             f"{points.shape}")
+    inside = np.hypot(*(points - goals).T) <= float(cfg.env.target_radius)
+    if inside.any():
+        index = int(np.argmax(inside))
+        raise ValueError(f"starts[{index}] {tuple(points[index])} lies inside the target ball "
+                         f"(radius {float(cfg.env.target_radius):g} around "
+                         f"{tuple(goals[index])})")
     fine = dataclasses.replace(cfg.env, substeps=cfg.env.substeps * refinement)
-    reached, times, reflown = _from_starts(result.params, jax.numpy.asarray(points, "float32"),
+    as_float32 = functools.partial(jax.numpy.asarray, dtype="float32")
+    reached, times, reflown = _from_starts(result.params, as_float32(points), as_float32(goals),
                                            cfg, fine)
-    return StartsEvaluation(points, np.asarray(reached), np.asarray(times, dtype=np.float64),
+    return StartsEvaluation(points, goals, np.asarray(reached),
+                            np.asarray(times, dtype=np.float64),
                             np.asarray(reflown, dtype=np.float64))
 
 

@@ -12,6 +12,8 @@ simulation), episodes and live agent-steps per second, and seconds.
     python benchmarks/train_grf.py --presets taylor-green --observation flow target  # senses
     python benchmarks/train_grf.py --presets taylor-green --observation flow target \
         --start-box 0 3 0 3 --unseen 64   # random starts, judged from starts never trained
+    python benchmarks/train_grf.py --presets taylor-green --observation flow target \
+        --start-box 0 3 0 3 --target-box 0 3 0 3 --unseen 4   # random targets: 16 x 4 pairs
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
     python benchmarks/train_grf.py --exploration  # where random and held headings go
 """
@@ -108,32 +110,55 @@ def _exploration(name: str, episodes: int = 500) -> None:
           f"/ {np.mean(times <= limit / 2):.0%} of the domain (from the start: {reach.time:.2f})")
 
 
-def _unseen(result, params, count: int) -> None:
-    """Greedy flights from ``count`` random starts (drawn apart from training's), judged by
-    the time-to-reach map of HJ's front from the target (a claim of the grid, to 0.1% on
-    smooth flows; a re-flown learned time below it would be the grid's error)."""
+def _unseen(result, params, count: int, targets: int = 1) -> None:
+    """Greedy flights from ``count`` random starts (drawn apart from training's), to the
+    environment's target or, with ``targets`` > 1, to that many random targets (``count``
+    starts each), judged by the time-to-reach map of HJ's front from each target (a claim
+    of the grid, to 0.1% on smooth flows; a re-flown learned time below it would be the
+    grid's error)."""
     from scipy.interpolate import RegularGridInterpolator
 
-    rng = np.random.default_rng(12345)
-    lower = np.array([params.domain[0], params.domain[2]])
-    upper = np.array([params.domain[1], params.domain[3]])
-    points = lower + rng.uniform(size=(4 * count, 2)) * (upper - lower)
-    keep = np.linalg.norm(points - np.asarray(params.target), axis=1) > 3 * params.target_radius
-    if params.obstacles:
-        from apnjax import obstacles as shapes
+    from apnjax import obstacles as shapes
 
-        keep &= np.asarray(shapes.signed_distance(params.obstacles, points)) > 0.1
-    points = points[keep][:count]
-    away = apnjax.evaluation.from_starts(result, points)
-    reach = optimal.hj(params.field, params.domain, params.start, params.target,
-                       radius=float(params.target_radius), obstacles=params.obstacles,
-                       front="target", max_time=params.max_steps * float(params.dt))
-    times = np.where(np.isfinite(reach.arrival_times), reach.arrival_times, np.nan)
-    optimum = RegularGridInterpolator((reach.x, reach.y), times)(points)
+    rng = np.random.default_rng(12345)
+    radius = float(params.target_radius)
+
+    def draw(box, clearance, n):
+        lower, upper = np.array([box[0], box[2]]), np.array([box[1], box[3]])
+        points = lower + rng.uniform(size=(8 * n, 2)) * (upper - lower)
+        if params.obstacles:
+            points = points[np.asarray(shapes.signed_distance(params.obstacles, points))
+                            > clearance]
+        return points
+
+    if targets > 1:
+        goals = draw(params.target_box or params.domain, 2 * radius, targets)[:targets]
+    else:
+        goals = np.asarray(params.target, np.float64)[None]
+    starts, paired = [], []
+    for goal in goals:
+        points = draw(params.domain, 0.1, count)
+        points = points[np.linalg.norm(points - goal, axis=1) > 3 * radius][:count]
+        starts.append(points)
+        paired.append(np.broadcast_to(goal, points.shape))
+    per_goal = starts
+    starts, paired = np.concatenate(starts), np.concatenate(paired)
+    away = apnjax.evaluation.from_starts(result, starts,
+                                         targets=paired if targets > 1 else None)
+    optimum = []
+    for goal, points in zip(goals, per_goal, strict=True):
+        reach = optimal.hj(params.field, params.domain, points[0], tuple(goal), radius=radius,
+                           obstacles=params.obstacles, front="target",
+                           max_time=params.max_steps * float(params.dt))
+        times = np.where(np.isfinite(reach.arrival_times), reach.arrival_times, np.nan)
+        optimum.append(RegularGridInterpolator((reach.x, reach.y), times)(points))
+    optimum = np.concatenate(optimum)
     reflown = away.reflown_time
     gaps = reflown / optimum[None, :] - 1.0
     arrived = np.isfinite(reflown)
-    print(f"  from {len(points)} unseen starts: {arrived.mean():.1%} of (seed, start) flights "
+    what = (f"{len(starts)} unseen (start, target) pairs ({len(goals)} targets)" if targets > 1
+            else f"{len(starts)} unseen starts")
+    print(f"  from {what}: {arrived.mean():.1%} of (seed, start) flights "
           f"arrive re-flown; median gap to HJ's map {100 * np.nanmedian(gaps[arrived]):+.1f}% "
           f"(quartiles {100 * np.nanpercentile(gaps[arrived], 25):+.1f}% / "
           f"{100 * np.nanpercentile(gaps[arrived], 75):+.1f}%); best seed arrives from "
@@ -152,6 +177,12 @@ def main() -> None:
                         help="what the agent sees (EnvParams.observation), e.g. flow target")
     parser.add_argument("--start-box", nargs=4, type=float, default=None,
                         help="train from random starts in this box (EnvParams.start_box)")
+    parser.add_argument("--target-box", nargs=4, type=float, default=None,
+                        help="train towards random targets in this box (EnvParams.target_box; "
+                             "the observation must hold 'target')")
+    parser.add_argument("--unseen-targets", type=int, default=16,
+                        help="with --target-box: the random targets of the unseen flights "
+                             "(--unseen starts each)")
     parser.add_argument("--unseen", type=int, default=0,
                         help="also fly every seed from this many random starts (steady "
                              "fields), judged by HJ's time-to-reach map")
@@ -173,7 +204,9 @@ def main() -> None:
     for name in args.presets:
         params = dataclasses.replace(apnjax.preset(name).env, observation=observation,
                                      start_box=None if args.start_box is None
-                                     else tuple(args.start_box))
+                                     else tuple(args.start_box),
+                                     target_box=None if args.target_box is None
+                                     else tuple(args.target_box))
         best = optimal.certified(params.field, params.domain, params.start, params.target,
                                  radius=float(params.target_radius), obstacles=params.obstacles)
         cfg = config.fast(params, n_updates=args.updates, curve_every=20,
@@ -196,7 +229,8 @@ def main() -> None:
               f"{fastest} | {summary.episodes:,.0f} | {summary.steps_per_second:,.0f} | "
               f"{seconds:.0f} |")
         if args.unseen:
-            _unseen(result, params, args.unseen)
+            _unseen(result, params, args.unseen,
+                    args.unseen_targets if args.target_box is not None else 1)
 
 
 if __name__ == "__main__":

@@ -101,6 +101,45 @@ def test_random_starts_fill_their_box_and_avoid_the_target_and_obstacles():
     assert np.allclose(np.asarray(env.reset(keys[0], inside)[1].position), inside.start)
 
 
+def test_random_targets_fill_their_box_clear_of_obstacles_and_the_start():
+    detour = apnjax.preset("cylinder-detour").env
+    radius = float(detour.target_radius)
+    params = dataclasses.replace(detour, target_box=(-1.0, 1.0, -1.0, 1.0),
+                                 observation=("target",))
+    keys = jax.random.split(jax.random.key(4), 2000)
+    obs, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    targets = np.asarray(states.target)
+    assert np.all((targets >= -1.0) & (targets <= 1.0))
+    assert np.all(np.linalg.norm(targets, axis=1) > 0.5 + radius)  # the ball clears the disc
+    assert np.ptp(targets[:, 0]) > 1.8 and np.ptp(targets[:, 1]) > 1.8
+    np.testing.assert_array_equal(np.asarray(states.position), [params.start] * 2000)
+    # The sense points at the episode's own target.
+    np.testing.assert_allclose(np.asarray(obs), (targets - np.asarray(params.start))
+                               / np.hypot(6.0, 4.0), rtol=1e-5, atol=1e-6)
+    # With random starts too, each start lies outside its own episode's ball.
+    both = dataclasses.replace(params, start_box=(-3.0, 3.0, -2.0, 2.0))
+    states = jax.vmap(env.reset, in_axes=(0, None))(keys, both)[1]
+    assert np.all(np.linalg.norm(np.asarray(states.position - states.target), axis=1) > radius)
+    # A step towards a carried target is the step of an environment whose target it is.
+    state = jax.tree.map(lambda x: x[7], states)
+    moved = dataclasses.replace(detour, target=tuple(np.asarray(state.target).tolist()),
+                                observation=("target",))
+    plain = env.EnvState(state.position, state.step, state.time)
+    for action in range(0, 60, 7):
+        carried = env.step(jax.random.key(0), state, jnp.int32(action), both)
+        fixed = env.step(jax.random.key(0), plain, jnp.int32(action), moved)
+        np.testing.assert_array_equal(np.asarray(carried[1].target), np.asarray(state.target))
+        carried = (carried[0], carried[1]._replace(target=None), *carried[2:])
+        for left, right in zip(jax.tree.leaves(carried), jax.tree.leaves(fixed), strict=True):
+            np.testing.assert_array_equal(np.asarray(left), np.asarray(right))
+    # A fixed-target state carries no extra leaf (its programs are unchanged).
+    assert len(jax.tree.leaves(env.reset(keys[0], detour)[1])) == 3
+    with pytest.raises(ValueError, match="add 'target' to observation"):
+        dataclasses.replace(detour, target_box=(-1.0, 1.0, -1.0, 1.0))
+    with pytest.raises(ValueError, match="target_box .* must lie inside the domain"):
+        dataclasses.replace(params, target_box=(-4.0, 1.0, -1.0, 1.0))
+
+
 def test_the_ppo_surrogate_of_single_samples_is_the_policy_gradient_at_ratio_one():
     params = _crossing(observation=("flow", "target"))
     cfg = config.fast(params)
@@ -125,8 +164,10 @@ def test_the_ppo_surrogate_of_single_samples_is_the_policy_gradient_at_ratio_one
 
 
 def test_training_on_local_senses_runs_and_its_greedy_path_is_an_environment_flight():
-    # Random starts over the whole domain in training; evaluation from the fixed start.
-    params = _crossing(observation=("flow", "target"), start_box=(0.0, 3.0, 0.0, 3.0))
+    # Random starts and targets over the whole domain in training; evaluation from the fixed
+    # start to the fixed target.
+    params = _crossing(observation=("flow", "target"), start_box=(0.0, 3.0, 0.0, 3.0),
+                       target_box=(0.0, 3.0, 0.0, 3.0))
     cfg = config.fast(params, n_updates=4, curve_every=2, n_envs=16, n_steps=8)
     result = apnjax.train(cfg, seeds=2, progress=False)
     np.testing.assert_allclose(np.asarray(result.greedy.positions)[:, 0], [params.start] * 2)
@@ -138,6 +179,20 @@ def test_training_on_local_senses_runs_and_its_greedy_path_is_an_environment_fli
                                rtol=1e-6)
     with pytest.raises(ValueError, match=r"starts\[1\]"):
         evaluation.from_starts(result, [(0.1, 0.1), (5.0, 0.0)])
+    # Flights to other targets; to the fixed one they are the flights above.
+    goals = np.array([params.target, (0.5, 2.5), (1.5, 1.5)])
+    elsewhere = evaluation.from_starts(result, starts, targets=goals)
+    np.testing.assert_array_equal(elsewhere.targets, goals)
+    np.testing.assert_allclose(elsewhere.arrival_time[:, 0], away.arrival_time[:, 0])
+    greedy_there = apnjax.agents.networks.greedy_rollout(
+        cell_batch.networks_for(cfg).actor, jax.tree.map(lambda x: x[1], result.params),
+        params, start=starts[1], target=goals[1])
+    np.testing.assert_allclose(elsewhere.arrival_time[1, 1], float(greedy_there.arrival_time),
+                               rtol=1e-6)
+    with pytest.raises(ValueError, match="must pair with starts"):
+        evaluation.from_starts(result, starts, targets=goals[:2])
+    with pytest.raises(ValueError, match="inside the target ball"):
+        evaluation.from_starts(result, starts, targets=[starts[0], goals[1], goals[2]])
     assert np.all(np.isfinite(np.asarray(result.curves.mean_return)[:, -1])
                   | np.isnan(np.asarray(result.curves.mean_return)[:, -1]))
     # The greedy trajectory is what the environment flies for its actions.

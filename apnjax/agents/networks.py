@@ -197,8 +197,10 @@ def with_rows(module: nn.Module, variables, cells: Array) -> tuple[nn.Module, di
 
 
 def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvParams,
-                   key: Array | None = None, start: Array | None = None):
-    """Runs the greedy (argmax) policy once from the start (or from ``start``).
+                   key: Array | None = None, start: Array | None = None,
+                   target: Array | None = None):
+    """Runs the greedy (argmax) policy once from the start (or from ``start``) to the
+    target (or to ``target``).
 
     Args:
         actor: the policy network.
@@ -207,6 +209,7 @@ def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvPa
         key: the episode's PRNG key (default ``jax.random.key(0)``); only a noisy
             environment reads it.
         start: (2,) where it starts (default ``env_params.start``).
+        target: (2,) the target ball's centre (default ``env_params.target``).
 
     Returns:
         An ``apnjax.env.Trajectory`` (the episode limit ends a policy that cycles).
@@ -216,4 +219,4 @@ def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvPa
         return jnp.argmax(actor.apply(actor_params, obs)).astype(jnp.int32)
 
     return environment.rollout(jax.random.key(0) if key is None else key, env_params, policy,
-                               start)
+                               start, target)

@@ -43,7 +43,7 @@ def episode_start(key: Array, cfg: TrainConfig) -> tuple[Array, environment.EnvS
     lower = jnp.array([env_params.domain[0], env_params.domain[2]])
     upper = jnp.array([env_params.domain[1], env_params.domain[3]])
     point = lower + jax.random.uniform(point_key, (2,)) * (upper - lower)
-    target = jnp.asarray(env_params.target, dtype=jnp.float32)
+    target = environment.episode_target(state, env_params)
     outside_target = jnp.linalg.norm(point - target) > env_params.target_radius
     explore = (jax.random.uniform(choice_key) < cfg.algorithm.exploring_starts) & outside_target
     position = jnp.where(explore, point, state.position)
