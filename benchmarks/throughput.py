@@ -11,6 +11,8 @@ episodes in paper mode), on linear-I (k = 0.6, 53 x 53 cells, dt = 0.1).
     python benchmarks/throughput.py                    # seeds 1/20/100, both modes, ~10 min
     python benchmarks/throughput.py --tables seeds grid  # seeds 1..100, grids 53^2..212^2
     python benchmarks/throughput.py --json out.json    # also write every row as JSON
+    python benchmarks/throughput.py --tables seeds --updates 40  # every seed count over the
+                                                       # same first 40 updates
 
 "Paper networks": actor 250-50, critic with one hidden unit per cell (the paper's); fast
 mode's own default critic has 256 units. Where a configuration's state would not fit in
@@ -38,8 +40,11 @@ from apnjax.training import train
 _MEMORY_SHARE = 0.6  # of physical memory: the most a state may take to be run
 
 
-def _config(mode: str, grid: int, critic: str) -> config.TrainConfig:
+def _config(mode: str, grid: int, critic: str, updates: int | None = None) -> config.TrainConfig:
     env = dataclasses.replace(preset("linear-I").env, resolution=(grid, grid))
+    if updates is not None:  # a fixed training phase: the first ``updates`` updates
+        return dataclasses.replace(_config(mode, grid, critic), n_updates=updates,
+                                   curve_every=5)
     critic_hidden = None if critic == "paper" else 256
     # Chunks short enough for two curve points within --seconds, yet long enough that the
     # greedy evaluation at each chunk's end costs little.
@@ -59,13 +64,17 @@ def state_bytes(cfg: config.TrainConfig, seeds: int) -> int:
     return per_seed * seeds
 
 
-def measure(mode: str, seeds: int, grid: int, critic: str, seconds: float) -> dict:
-    """Runs one configuration in this process and returns its figures."""
-    cfg = _config(mode, grid, critic)
+def measure(mode: str, seeds: int, grid: int, critic: str, seconds: float,
+            updates: int | None = None) -> dict:
+    """Runs one configuration in this process and returns its figures: for ``seconds`` of
+    training, or (``updates`` given) over the first ``updates`` updates, the same phase of
+    training for every seed count (a policy's speed changes as it learns)."""
+    cfg = _config(mode, grid, critic, updates)
     started = time.perf_counter()
     train(cfg, seeds=seeds, progress=False, stop_after=cfg.curve_every)
     first_call = time.perf_counter() - started
-    result = train(cfg, seeds=seeds, progress=False, time_limit=seconds)
+    result = train(cfg, seeds=seeds, progress=False,
+                   time_limit=seconds if updates is None else None)
     wall = np.asarray(result.wall_seconds)
     if len(wall) < 2:
         raise RuntimeError(f"one chunk took longer than --seconds {seconds}: raise it")
@@ -86,7 +95,8 @@ def measure(mode: str, seeds: int, grid: int, critic: str, seconds: float) -> di
     )
 
 
-def run_row(mode: str, seeds: int, grid: int, critic: str, seconds: float) -> dict:
+def run_row(mode: str, seeds: int, grid: int, critic: str, seconds: float,
+            updates: int | None = None) -> dict:
     """``measure`` in a fresh process, unless the state would not fit in memory."""
     needed = state_bytes(_config(mode, grid, critic), seeds)
     physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
@@ -94,7 +104,8 @@ def run_row(mode: str, seeds: int, grid: int, critic: str, seconds: float) -> di
     if needed > _MEMORY_SHARE * physical:
         return {**row, "skipped": f"state {needed / 2**30:.1f} GiB > {_MEMORY_SHARE:.0%} of "
                                   f"{physical / 2**30:.0f} GiB"}
-    spec = json.dumps(dict(mode=mode, seeds=seeds, grid=grid, critic=critic, seconds=seconds))
+    spec = json.dumps(dict(mode=mode, seeds=seeds, grid=grid, critic=critic, seconds=seconds,
+                           updates=updates))
     done = subprocess.run([sys.executable, __file__, "--row", spec], capture_output=True,
                           text=True)
     if done.returncode:
@@ -130,6 +141,9 @@ def main() -> None:
     parser.add_argument("--tables", nargs="+", choices=("main", "seeds", "grid"),
                         default=["main"], help="main: --seeds in both modes; seeds: fast mode "
                         "over 1..100 seeds; grid: fast mode over 53^2..212^2 cells")
+    parser.add_argument("--updates", type=int, default=None,
+                        help="measure the first this many updates instead of --seconds: the "
+                        "same phase of training for every seed count")
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     parser.add_argument("--row", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -142,17 +156,17 @@ def main() -> None:
           f"({info['processor']}), Python {info['python']}")
     report = dict(machine=info)
     if "main" in args.tables:
-        report["main"] = [run_row(mode, seeds, 53, critic, args.seconds)
+        report["main"] = [run_row(mode, seeds, 53, critic, args.seconds, args.updates)
                           for mode, critic in (("paper", "paper"), ("fast", "paper"),
                                                ("fast", "256"))
                           for seeds in args.seeds]
         _print_rows("Whole training loop, linear-I, 53² cells", report["main"])
     if "seeds" in args.tables:
-        report["seeds"] = [run_row("fast", seeds, 53, "paper", args.seconds)
-                           for seeds in (1, 5, 10, 20, 50, 100)]
-        _print_rows("Fast mode, paper networks, versus seeds", report["seeds"])
+        report["seeds"] = [run_row("fast", seeds, 53, critic, args.seconds, args.updates)
+                           for critic in ("paper", "256") for seeds in (1, 5, 10, 20, 50, 100)]
+        _print_rows("Fast mode versus seeds", report["seeds"])
     if "grid" in args.tables:
-        report["grid"] = [run_row("fast", seeds, grid, critic, args.seconds)
+        report["grid"] = [run_row("fast", seeds, grid, critic, args.seconds, args.updates)
                           for grid in (53, 106, 159, 212) for critic in ("paper", "256")
                           for seeds in (1, 20)]
         _print_rows("Fast mode versus grid resolution", report["grid"])
