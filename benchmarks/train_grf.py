@@ -14,6 +14,7 @@ simulation), episodes and live agent-steps per second, and seconds.
         --start-box 0 3 0 3 --unseen 64   # random starts, judged from starts never trained
     python benchmarks/train_grf.py --presets taylor-green --observation flow target \
         --start-box 0 3 0 3 --target-box 0 3 0 3 --unseen 4   # random targets: 16 x 4 pairs
+    python benchmarks/train_grf.py --presets taylor-green double-gyre --figure docs  # paths
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
     python benchmarks/train_grf.py --exploration  # where random and held headings go
 """
@@ -165,6 +166,28 @@ def _unseen(result, params, count: int, targets: int = 1) -> None:
           f"{arrived.mean(axis=1).max():.0%} of them")
 
 
+def _draw(params, judged, best, stem: str, title: str) -> None:
+    """The three fastest seeds' re-flown paths over the field, with the certified optimum."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from apnjax import figures, plot
+
+    times = np.asarray(judged.reflown_time, dtype=np.float64)
+    order = [i for i in np.argsort(times)[:3] if np.isfinite(times[i])]
+    paths = [np.asarray(judged.reflown.positions[i])[: int(judged.reflown.length[i]) + 1]
+             for i in order]
+    figure, ax = plt.subplots(figsize=(4.8, 4.2))
+    plot.trajectories(params.field, params.domain, paths, params.start, params.target,
+                      target_radius=float(params.target_radius), optimal_path=best.path,
+                      labels=[f"seed {i}: {times[i]:.3f}" for i in order], ax=ax)
+    ax.set_title(f"{title} (T* = {best.time:.3f})", fontsize=9)
+    figure.tight_layout()
+    print(f"  figure: {figures.write_figure(figure, stem, formats=('png',))[0]}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["grf4-I", "grf4-II"])
@@ -183,6 +206,9 @@ def main() -> None:
     parser.add_argument("--unseen-targets", type=int, default=16,
                         help="with --target-box: the random targets of the unseen flights "
                              "(--unseen starts each)")
+    parser.add_argument("--figure", default=None,
+                        help="draw the three fastest seeds' re-flown paths over the field into "
+                             "this folder (PRESET[_SENSES].png)")
     parser.add_argument("--unseen", type=int, default=0,
                         help="also fly every seed from this many random starts (steady "
                              "fields), judged by HJ's time-to-reach map")
@@ -228,6 +254,9 @@ def main() -> None:
               f"{arrived.size}/{args.seeds} | {median:.3f} | {best.time:.3f}{mark} | {gap} | "
               f"{fastest} | {summary.episodes:,.0f} | {summary.steps_per_second:,.0f} | "
               f"{seconds:.0f} |")
+        if args.figure:
+            _draw(params, judged, best, f"{args.figure}/{name}{senses}",
+                  f"{name}, {', '.join(observation)}")
         if args.unseen:
             _unseen(result, params, args.unseen,
                     args.unseen_targets if args.target_box is not None else 1)
