@@ -183,7 +183,8 @@ def _draw(params, judged, best, stem: str, title: str) -> None:
     plot.trajectories(params.field, params.domain, paths, params.start, params.target,
                       target_radius=float(params.target_radius), optimal_path=best.path,
                       labels=[f"seed {i}: {times[i]:.3f}" for i in order], ax=ax)
-    ax.set_title(f"{title} (T* = {best.time:.3f})", fontsize=9)
+    moment = "" if params.field.steady else ", the flow at t = 0"
+    ax.set_title(f"{title} (T* = {best.time:.3f}{moment})", fontsize=9)
     figure.tight_layout()
     print(f"  figure: {figures.write_figure(figure, stem, formats=('png',))[0]}")
 
