@@ -101,11 +101,10 @@ class EnvParams:
             target ball and obstacles, else at ``start``), so that a policy learns to
             navigate from anywhere; ``start`` stays the evaluation's start.
         target_box: (x_min, x_max, y_min, y_max) or None (default). With a box every episode
-            draws its own target centre uniformly from it (from the reset's key; at least
-            ``target_radius`` clear of every obstacle and outside the start's reach of one
-            radius, else at ``target``) and carries it in ``EnvState.target``; the agent
-            must then sense it (``"target"`` in ``observation``). ``target`` stays the
-            evaluation's target.
+            draws its own target centre uniformly from it (from the reset's key; its ball
+            clear of every obstacle and the start outside it, else at ``target``) and
+            carries it in ``EnvState.target``; the agent must then sense it (``"target"``
+            in ``observation``). ``target`` stays the evaluation's target.
     """
 
     field: Field
@@ -441,8 +440,8 @@ def reset(key: Array, params: EnvParams) -> tuple[Array, EnvState]:
         # A drawn target must leave the fixed start outside its ball; a drawn start is kept
         # clear of the drawn target below.
         fixed_start = None if params.start_box is not None else start
-        drawn_target = _draw_point(jax.random.fold_in(key, 1), params.target_box, params, target,
-                                      clearance=params.target_radius, avoid=fixed_start)
+        drawn_target = _draw_point(jax.random.fold_in(key, 1), params.target_box, params,
+                                   target, clearance=params.target_radius, avoid=fixed_start)
         target = drawn_target
     position = start
     if params.start_box is not None:
