@@ -447,6 +447,12 @@ def reset(key: Array, params: EnvParams) -> tuple[Array, EnvState]:
     if params.start_box is not None:
         position = _draw_point(key, params.start_box, params, start, clearance=0.0,
                                avoid=target)
+        if drawn_target is not None:
+            # Where no drawn start cleared the drawn target, the fixed pair is the episode.
+            fell_back = jnp.all(position == start) & (
+                jnp.linalg.norm(start - drawn_target) <= params.target_radius)
+            drawn_target = jnp.where(fell_back, jnp.asarray(params.target, jnp.float32),
+                                     drawn_target)
     state = EnvState(position=position, step=jnp.int32(0), time=jnp.float32(0.0),
                      target=drawn_target)
     return observe(state, params), state

@@ -120,6 +120,13 @@ def test_random_targets_fill_their_box_clear_of_obstacles_and_the_start():
     both = dataclasses.replace(params, start_box=(-3.0, 3.0, -2.0, 2.0))
     states = jax.vmap(env.reset, in_axes=(0, None))(keys, both)[1]
     assert np.all(np.linalg.norm(np.asarray(states.position - states.target), axis=1) > radius)
+    # Where no start of a tiny box clears the drawn target, the episode is the fixed pair.
+    cramped = dataclasses.replace(both, start_box=(-2.3, -2.29, -0.005, 0.005),
+                                  target_box=(-2.3, -2.29, -0.005, 0.005), start=(-2.3, 0.0),
+                                  target=(2.5, 0.0))
+    pair = env.reset(keys[0], cramped)[1]
+    np.testing.assert_array_equal(np.asarray(pair.position), np.float32(cramped.start))
+    np.testing.assert_array_equal(np.asarray(pair.target), np.float32(cramped.target))
     # A step towards a carried target is the step of an environment whose target it is.
     state = jax.tree.map(lambda x: x[7], states)
     moved = dataclasses.replace(detour, target=tuple(np.asarray(state.target).tolist()),
