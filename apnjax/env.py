@@ -321,7 +321,7 @@ OBSERVATIONS = ("cell", "position", "flow", "flow_gradient", "target", "time")
 _SENSE_SIZES = {"position": 2, "flow": 2, "flow_gradient": 4, "target": 2, "time": 1}
 # Random starts and targets are drawn this many times; the first outside the target and the
 # obstacles is taken (else the fixed one).
-_START_DRAWS = 16
+_BOX_DRAWS = 16
 
 
 def _check_observation(observation) -> None:
@@ -440,17 +440,17 @@ def reset(key: Array, params: EnvParams) -> tuple[Array, EnvState]:
         # A drawn target must leave the fixed start outside its ball; a drawn start is kept
         # clear of the drawn target below.
         fixed_start = None if params.start_box is not None else start
-        drawn_target = _draw_point(jax.random.fold_in(key, 1), params.target_box, params,
-                                   target, clearance=params.target_radius, avoid=fixed_start)
+        drawn_target, _ = _draw_point(jax.random.fold_in(key, 1), params.target_box, params,
+                                      target, clearance=params.target_radius,
+                                      avoid=fixed_start)
         target = drawn_target
     position = start
     if params.start_box is not None:
-        position = _draw_point(key, params.start_box, params, start, clearance=0.0,
-                               avoid=target)
+        position, found = _draw_point(key, params.start_box, params, start, clearance=0.0,
+                                      avoid=target)
         if drawn_target is not None:
             # Where no drawn start cleared the drawn target, the fixed pair is the episode.
-            fell_back = jnp.all(position == start) & (
-                jnp.linalg.norm(start - drawn_target) <= params.target_radius)
+            fell_back = ~found & (jnp.linalg.norm(start - drawn_target) <= params.target_radius)
             drawn_target = jnp.where(fell_back, jnp.asarray(params.target, jnp.float32),
                                      drawn_target)
     state = EnvState(position=position, step=jnp.int32(0), time=jnp.float32(0.0),
@@ -459,19 +459,20 @@ def reset(key: Array, params: EnvParams) -> tuple[Array, EnvState]:
 
 
 def _draw_point(key: Array, box, params: EnvParams, fallback: Array, clearance,
-                avoid: Array | None) -> Array:
-    """The first of ``_START_DRAWS`` uniform points of ``box`` that lies ``clearance`` clear
-    of every obstacle and more than a target radius from ``avoid``; else ``fallback``."""
+                avoid: Array | None) -> tuple[Array, Array]:
+    """The first of ``_BOX_DRAWS`` uniform points of ``box`` that lies ``clearance`` clear
+    of every obstacle and more than a target radius from ``avoid``, else ``fallback``; and
+    whether one did."""
     box = jnp.asarray(box, dtype=jnp.float32)
     lower, upper = box[jnp.array([0, 2])], box[jnp.array([1, 3])]
-    points = lower + jax.random.uniform(key, (_START_DRAWS, 2)) * (upper - lower)
-    free = jnp.ones(_START_DRAWS, bool)
+    points = lower + jax.random.uniform(key, (_BOX_DRAWS, 2)) * (upper - lower)
+    free = jnp.ones(_BOX_DRAWS, bool)
     if avoid is not None:
         free &= jnp.linalg.norm(points - avoid, axis=-1) > params.target_radius
     if params.obstacles:
         free &= obstacle_shapes.signed_distance(params.obstacles, points) > clearance
     first = jnp.argmax(free)
-    return jnp.where(free[first], points[first], fallback)
+    return jnp.where(free[first], points[first], fallback), free[first]
 
 
 def _outside(position: Array, params: EnvParams) -> Array:

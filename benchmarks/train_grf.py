@@ -136,18 +136,17 @@ def _unseen(result, params, count: int, targets: int = 1) -> None:
         goals = draw(params.target_box or params.domain, 2 * radius, targets)[:targets]
     else:
         goals = np.asarray(params.target, np.float64)[None]
-    starts, paired = [], []
+    starts_by_goal = []
     for goal in goals:
         points = draw(params.domain, 0.1, count)
-        points = points[np.linalg.norm(points - goal, axis=1) > 3 * radius][:count]
-        starts.append(points)
-        paired.append(np.broadcast_to(goal, points.shape))
-    per_goal = starts
-    starts, paired = np.concatenate(starts), np.concatenate(paired)
+        starts_by_goal.append(points[np.linalg.norm(points - goal, axis=1) > 3 * radius][:count])
+    starts = np.concatenate(starts_by_goal)
+    paired = np.concatenate([np.broadcast_to(goal, points.shape)
+                             for goal, points in zip(goals, starts_by_goal, strict=True)])
     away = apnjax.evaluation.from_starts(result, starts,
                                          targets=paired if targets > 1 else None)
     optimum = []
-    for goal, points in zip(goals, per_goal, strict=True):
+    for goal, points in zip(goals, starts_by_goal, strict=True):
         reach = optimal.hj(params.field, params.domain, points[0], tuple(goal), radius=radius,
                            obstacles=params.obstacles, front="target",
                            max_time=params.max_steps * float(params.dt))
