@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train import _fast, _host, _leaves_equal
+from test_train import _fast, _host, _leaves_close, _leaves_equal
 
 from apnjax import fields, storage, training
 
@@ -205,6 +205,8 @@ def test_a_format_2_file_loads_into_the_algorithm_of_its_mode(recipe, algorithm)
                 "paper": dict(episodes_per_update=2, episode_slots=1, row_updates="dense")}
     for name, value in expected[recipe].items():
         assert getattr(old.config.algorithm, name) == value
-    # Today's code trains that configuration to the very same parameters and curves.
+    # Today's code trains that configuration to the same parameters and curves: to rounding,
+    # since XLA's CPU code (its vector width, hence its sums' order) follows the processor,
+    # and the file was written on another one (1-ulp differences measured on an AMD EPYC).
     again = training.train(old.config, seeds=2, progress=False)
-    _leaves_equal(_host((old.state, old.curves)), _host((again.state, again.curves)))
+    _leaves_close(_host((old.state, old.curves)), _host((again.state, again.curves)))
