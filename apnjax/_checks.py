@@ -64,6 +64,13 @@ def integer_at_least(name: str, value, minimum: int) -> None:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value}")
 
 
+def discrete_headings(what: str, params) -> None:
+    """``what`` chooses among the environment's headings: refuse continuous ones."""
+    if params.n_headings is None:
+        raise ValueError(f"{what} chooses among discrete headings: give the environment "
+                         "n_headings (an integer >= 2), not None (continuous headings)")
+
+
 def in_range(name: str, value, low: float, high: float, open_low: bool = False) -> None:
     """Raises ``ValueError`` unless every entry of ``value`` lies in [low, high] (or
     (low, high] with ``open_low``)."""

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apnjax import env as environment
-from apnjax.agents import cell_batch
+from apnjax.agents import cell_batch, policy_head
 from apnjax.env import EnvParams
 from apnjax.optimal.gap import resample_path
 
@@ -43,12 +43,13 @@ def _cell_grid(values: jax.Array, env: EnvParams) -> np.ndarray:
 
 
 def policy_headings(result, seed: int) -> np.ndarray:
-    """The greedy heading (radians) of every cell for one seed, shape (nx, ny)."""
+    """The greedy heading (radians in [0, 2 pi)) of every cell for one seed, shape (nx, ny)."""
     cfg = result.config
     actor = cell_batch.networks_for(cfg).actor
-    logits = actor.apply(_seed_params(result.state.actor.params, seed),
-                         jnp.arange(cfg.env.n_cells))
-    return _cell_grid(environment.heading_of(jnp.argmax(logits, axis=-1), cfg.env), cfg.env)
+    outputs = actor.apply(_seed_params(result.state.actor.params, seed),
+                          jnp.arange(cfg.env.n_cells))
+    greedy = policy_head.greedy(outputs, cfg.env)
+    return _cell_grid(jnp.mod(environment.heading_of(greedy, cfg.env), 2.0 * jnp.pi), cfg.env)
 
 
 def critic_values(result, seed: int) -> np.ndarray:

@@ -31,6 +31,7 @@ from apnjax.agents.a2c import A2C
 from apnjax.agents.episodic_a2c import EpisodicA2C
 from apnjax.agents.hyperparameters import Hyperparameters, VectorisedHyperparameters
 from apnjax.agents.ppo import PPO
+from apnjax.agents.sample_batch import per_sample
 from apnjax.env import EnvParams
 from apnjax.presets import Preset
 
@@ -70,17 +71,20 @@ class TrainConfig:
                             f"{type(self.algorithm).__name__}")
         for name in ("n_updates", "curve_every"):
             _checks.integer_at_least(name, getattr(self, name), 1)
-        if not self.env.sees_cell:
+        if per_sample(self.env):
+            what = ("continuous headings (env.n_headings=None)" if self.env.sees_cell else
+                    f"env.observation={self.env.observation!r} (a sense vector)")
             if not isinstance(self.algorithm, VectorisedHyperparameters):
                 raise ValueError(
-                    f"env.observation={self.env.observation!r} (a sense vector) trains with "
-                    "A2C or PPO on auto-resetting episodes (e.g. config.fast); "
-                    f"{type(self.algorithm).__name__} learns per cell only"
+                    f"{what} trains with A2C or PPO on auto-resetting episodes (e.g. "
+                    f"config.fast); {type(self.algorithm).__name__} learns per cell and "
+                    "discrete heading only"
                 )
             if self.algorithm.row_updates != "dense":
                 raise ValueError(
-                    f"row_updates={self.algorithm.row_updates!r} optimises the rows of a cell "
-                    "table; networks of a sense vector have none: use row_updates='dense'"
+                    f"row_updates={self.algorithm.row_updates!r} optimises the visited rows of "
+                    f"a batch summed per cell; {what} keeps its batch sample by sample: use "
+                    "row_updates='dense'"
                 )
         if self.n_updates % self.curve_every:
             raise ValueError(
@@ -156,8 +160,9 @@ def fast(env, **changes) -> TrainConfig:
     256 envs x 16 steps, 2 epochs, GAE lambda 0.9, discount 0.99, Adam 3e-3 for both networks
     decaying linearly to 3e-4 over 800 updates, gradient norm 0.5, normalised advantages,
     entropy bonus 0.01, lazy row updates (dense for an environment that observes a sense
-    vector, whose networks have no cell table), a critic of 256 hidden units (the paper's width of
-    one unit per cell made each update about 3x slower on linear-I). The paper's networks
+    vector or has continuous headings, whose batches are kept sample by sample), a critic of
+    256 hidden units (the paper's width of one unit per cell made each update about 3x slower
+    on linear-I). The paper's networks
     (actor 250-50) and reward.
 
     Args:
@@ -168,8 +173,9 @@ def fast(env, **changes) -> TrainConfig:
     algorithm = PPO(
         actor_lr=3e-3, critic_lr=3e-3, final_lr_fraction=0.1, discount=0.99, gae_lambda=0.9,
         entropy_coef=0.01, clip_eps=0.2, normalize_advantages=True, max_grad_norm=0.5,
-        # Networks of a sense vector have no cell table to update row by row.
-        row_updates="lazy" if env.sees_cell else "dense", critic_hidden=256,
+        # A batch kept sample by sample (a sense vector, continuous headings) has no visited
+        # rows to update one by one.
+        row_updates="dense" if per_sample(env) else "lazy", critic_hidden=256,
     )
     cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=800, curve_every=20)
     return replace(cfg, **changes)

@@ -4,9 +4,10 @@ Continuous dynamics, discrete observation: the particle moves in continuous spac
 dr/dt = v0 n(psi) + f(r, t), and the agent sees only the index of the grid cell that holds r
 (the paper's observation; ``EnvParams.observation`` offers a vector of local senses instead,
 ``EnvParams.start_box`` random starts and ``EnvParams.target_box`` random targets).
-Each step the agent picks one of ``n_headings`` headings psi = 2 pi m / n_headings, keeps it
-for a time ``dt`` and receives ``reward_step``; reaching the target ball adds ``reward_goal``
-and leaving the domain or hitting an obstacle adds the boundary penalty
+Each step the agent picks one of ``n_headings`` headings psi = 2 pi m / n_headings (or, with
+``n_headings=None``, any heading angle psi: continuous headings), keeps it for a time ``dt``
+and receives ``reward_step``; reaching the target ball adds ``reward_goal`` and leaving the
+domain or hitting an obstacle adds the boundary penalty
 ``boundary_penalty_multiplier * max_steps * reward_step`` (running out of steps adds
 ``timeout_penalty_multiplier`` times the same, 0 by default). An episode ends at the target,
 outside the domain or at an obstacle (termination) or after ``max_steps`` steps
@@ -63,7 +64,9 @@ class EnvParams:
             step limit among its "exiting conditions" but states a penalty only for the
             boundary; 1 charges a time-out like leaving the domain.
         resolution: (nx, ny) grid cells of the observation (each >= 2).
-        n_headings: number of headings the agent chooses from (>= 2; paper: 60).
+        n_headings: number of headings the agent chooses from (>= 2; paper: 60), or None for
+            continuous headings: the action is then the heading angle psi itself (float
+            radians, any real number; ``heading_of`` is the identity).
         max_steps: steps before truncation (>= 1).
         integrator: ``"rk4"`` (default) or ``"euler"``.
         substeps: integrator steps per environment step (>= 1), or None (default) to choose
@@ -119,7 +122,7 @@ class EnvParams:
     boundary_penalty_multiplier: Any = 1.0
     timeout_penalty_multiplier: Any = 0.0
     resolution: tuple[int, int] = static(default=(53, 53))
-    n_headings: int = static(default=60)
+    n_headings: int | None = static(default=60)
     max_steps: int = static(default=200)
     integrator: str = static(default="rk4")
     substeps: int | None = static(default=None)
@@ -144,6 +147,16 @@ class EnvParams:
         return sum(_SENSE_SIZES[name] for name in self.observation)
 
     @property
+    def continuous_headings(self) -> bool:
+        """Whether the action is a heading angle (``n_headings=None``), not an index."""
+        return self.n_headings is None
+
+    @property
+    def action_dtype(self):
+        """The dtype of an action: int32 heading indices, or float32 angles."""
+        return jnp.float32 if self.continuous_headings else jnp.int32
+
+    @property
     def stochastic(self) -> bool:
         """Whether the steps draw noise (a diffusion coefficient is given): static."""
         return self.translational_diffusion is not None or self.rotational_diffusion is not None
@@ -153,7 +166,8 @@ class EnvParams:
             raise ValueError(f"resolution must be a tuple (nx, ny), got {self.resolution!r}")
         _checks.integer_at_least("resolution[0] (nx)", self.resolution[0], 2)
         _checks.integer_at_least("resolution[1] (ny)", self.resolution[1], 2)
-        _checks.integer_at_least("n_headings", self.n_headings, 2)
+        if self.n_headings is not None:
+            _checks.integer_at_least("n_headings", self.n_headings, 2)
         _checks.integer_at_least("max_steps", self.max_steps, 1)
         object.__setattr__(self, "obstacles", obstacle_shapes.check(self.obstacles))
         _check_observation(self.observation)
@@ -417,7 +431,10 @@ def one_hot_image(obs: Array, params: EnvParams) -> Array:
 
 
 def heading_of(action: Array, params: EnvParams) -> Array:
-    """The heading angle psi = 2 pi m / n_headings of action m."""
+    """The heading angle psi = 2 pi m / n_headings of action m (with continuous headings the
+    action is the angle)."""
+    if params.continuous_headings:
+        return jnp.asarray(action, jnp.float32)
     return 2.0 * jnp.pi * action / params.n_headings
 
 
@@ -513,7 +530,8 @@ def step(key: Array, state: EnvState, action: Array, params: EnvParams):
         key: PRNG key of the step's noise (``stochastic`` params; unused otherwise, as in
             gymnax's signature). Give every agent its own.
         state: the current state (of an episode that has not ended).
-        action: integer heading index m in [0, n_headings).
+        action: integer heading index m in [0, n_headings), or the heading angle in radians
+            with continuous headings (``n_headings=None``).
         params: the environment.
 
     Returns:
@@ -742,7 +760,8 @@ def replay(params: EnvParams, actions: Array, length=None, key: Array | None = N
 
     Args:
         params: the environment (e.g. one with more ``substeps`` than the path was made in).
-        actions: (max_steps,) integer actions; shorter sequences are padded with zeros.
+        actions: (max_steps,) actions (integers, or angles with continuous headings);
+            shorter sequences are padded with zeros.
         length: how many of them to take (default all); the episode is truncated after
             that many steps if it has not ended, so a path that arrived in training but not
             here ends without arriving.
@@ -753,7 +772,7 @@ def replay(params: EnvParams, actions: Array, length=None, key: Array | None = N
     Returns:
         A ``Trajectory``.
     """
-    actions = jnp.asarray(actions, jnp.int32)
+    actions = jnp.asarray(actions, params.action_dtype)
     if actions.ndim != 1 or actions.shape[0] > params.max_steps:
         raise ValueError(
             f"actions must be a 1-D sequence of at most max_steps = {params.max_steps} "
@@ -806,8 +825,11 @@ def integration_error(params: EnvParams, sequences: int = 8, refinement: int = 6
     _checks.integer_at_least("refinement", refinement, 2)
     rng = np.random.default_rng(seed)
     turns = rng.integers(-2, 3, size=(sequences, params.max_steps))
-    start_heading = rng.integers(0, params.n_headings, size=(sequences, 1))
-    actions = jnp.asarray((start_heading + np.cumsum(turns, axis=1)) % params.n_headings)
+    n_headings = params.n_headings or 60  # continuous headings: the same walk in angles
+    start_heading = rng.integers(0, n_headings, size=(sequences, 1))
+    indices = (start_heading + np.cumsum(turns, axis=1)) % n_headings
+    actions = jnp.asarray(2 * np.pi * indices / n_headings if params.continuous_headings
+                          else indices, params.action_dtype)
     fine = dataclasses.replace(params, substeps=params.substeps * refinement)
     flights = [jax.jit(jax.vmap(lambda a, p=p: replay(p, a)))(actions) for p in (params, fine)]
     coarse, reference = jax.tree.map(np.asarray, flights)

@@ -70,7 +70,9 @@ def _compiled_reset(params: core.EnvParams):
 class NavigationEnv(gymnasium.Env):
     """The paper's environment as a ``gymnasium.Env``.
 
-    Action space: ``Discrete(n_headings)``, action m steering at heading 2 pi m / n_headings.
+    Action space: ``Discrete(n_headings)``, action m steering at heading 2 pi m / n_headings;
+    with continuous headings (``n_headings=None``) ``Box(-pi, pi, (1,), float32)``, the
+    heading angle.
     Observation space: ``Discrete(n_cells)`` (the cell index, ``observation="cell"``), the
     one-hot gridworld image ``Box(0, 1, (nx, ny), float32)`` the paper feeds its networks
     (``observation="image"``, as ``apnjax.env.one_hot_image``) or the same image flattened to
@@ -115,7 +117,10 @@ class NavigationEnv(gymnasium.Env):
         self.params = params
         self.observation = observation
         nx, ny = params.resolution
-        self.action_space = spaces.Discrete(params.n_headings)
+        if params.continuous_headings:
+            self.action_space = spaces.Box(-np.pi, np.pi, (1,), np.float32)
+        else:
+            self.action_space = spaces.Discrete(params.n_headings)
         if not params.sees_cell:  # the sense vector of EnvParams.observation
             self.observation_space = spaces.Box(-np.inf, np.inf, (params.observation_size,),
                                                 np.float32)
@@ -179,7 +184,8 @@ class NavigationEnv(gymnasium.Env):
         """Moves the particle for one step at heading ``action``.
 
         Args:
-            action: an integer in ``[0, n_headings)``.
+            action: an integer in ``[0, n_headings)``, or with continuous headings the angle
+                in ``[-pi, pi]`` (a scalar or an array of shape (1,)).
 
         Returns:
             (observation, reward, terminated, truncated, info).
@@ -190,11 +196,17 @@ class NavigationEnv(gymnasium.Env):
         """
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        if not self.action_space.contains(action):
+        if self.params.continuous_headings:
+            angle = np.asarray(action, np.float32).reshape(-1)
+            if not self.action_space.contains(angle):
+                raise ValueError(f"action must be a heading angle in [-pi, pi], got {action!r}")
+            action = angle[0]
+        elif not self.action_space.contains(action):
             raise ValueError(
                 f"action must be an integer in [0, {self.action_space.n}), got {action!r}"
             )
-        self._key, self._state, ints, floats = self._step(self._key, self._state, np.int32(action))
+        action = np.asarray(action, self.params.action_dtype)
+        self._key, self._state, ints, floats = self._step(self._key, self._state, action)
         cell, step, terminated, truncated, arrived, left_domain = np.asarray(ints).tolist()
         reward, arrival_time, time, x, y = np.asarray(floats).tolist()
         info = self._info(arrived, left_domain, arrival_time, time, (x, y), step)

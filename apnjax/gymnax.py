@@ -86,10 +86,13 @@ class GymnaxNavigation(environment.Environment):
 
     @property
     def num_actions(self) -> int:
-        return self._params.n_headings
+        # A continuous heading is one number (gymnax's convention for continuous actions).
+        return 1 if self._params.continuous_headings else self._params.n_headings
 
-    def action_space(self, params: core.EnvParams | None = None) -> spaces.Discrete:
+    def action_space(self, params: core.EnvParams | None = None):
         params = self._params if params is None else params
+        if params.continuous_headings:  # the heading angle
+            return spaces.Box(-jnp.pi, jnp.pi, (), jnp.float32)
         return spaces.Discrete(params.n_headings)
 
     def observation_space(self, params: core.EnvParams | None = None):

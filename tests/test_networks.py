@@ -63,7 +63,7 @@ def test_cell_dense_equals_dense_on_one_hot_in_outputs_and_gradients():
 
 @pytest.mark.parametrize("which", ["actor", "critic"])
 def test_networks_equal_the_dense_one_hot_network(which):
-    actor = networks.Actor(N_CELLS, n_headings=6, hidden=(8, 4))
+    actor = networks.Actor(N_CELLS, n_outputs=6, hidden=(8, 4))
     critic = networks.Critic(N_CELLS, hidden=N_CELLS)
     module = actor if which == "actor" else critic
     variables = _randomised(module.init(jax.random.key(0), jnp.int32(0)), jax.random.key(3))

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from apnjax import env as environment
-from apnjax.agents import row_adam
+from apnjax.agents import policy_head, row_adam
 
 Array = jax.Array
 
@@ -67,16 +67,17 @@ def deferred_rows(rows: Array, cells: Array, deferred) -> Array:
 
 
 class Actor(nn.Module):
-    """The policy: cell -> logits over the ``n_headings`` headings (softmax gives pi(a|s)).
+    """The policy: cell -> the policy head's output (``policy_head``): logits over the
+    headings (softmax gives pi(a|s)), or the three numbers of a continuous heading's Gaussian.
 
     Attributes:
         n_cells: number of observation cells.
-        n_headings: number of actions.
+        n_outputs: width of the output (``policy_head.output_size``: the number of headings).
         hidden: widths of the hidden layers (paper: (250, 50)); ReLU activations.
     """
 
     n_cells: int
-    n_headings: int
+    n_outputs: int
     hidden: tuple[int, ...] = (250, 50)
 
     @nn.compact
@@ -84,7 +85,8 @@ class Actor(nn.Module):
         x = nn.relu(CellDense(self.n_cells, self.hidden[0], name="lookup")(cells))
         for index, width in enumerate(self.hidden[1:], start=1):
             x = nn.relu(nn.Dense(width, name=f"hidden_{index}")(x))
-        return nn.Dense(self.n_headings, name="logits")(x)
+        # "logits" also for the continuous head: saved results keep one parameter layout.
+        return nn.Dense(self.n_outputs, name="logits")(x)
 
 
 class Critic(nn.Module):
@@ -106,14 +108,14 @@ class Critic(nn.Module):
 
 class SensingActor(nn.Module):
     """The policy of a sense vector (``EnvParams.observation`` beyond the cell): an MLP
-    with the actor's hidden widths, observation -> logits over the headings.
+    with the actor's hidden widths, observation -> the policy head's output (as ``Actor``).
 
     Attributes:
-        n_headings: number of actions.
+        n_outputs: width of the output (``policy_head.output_size``).
         hidden: widths of the hidden layers; ReLU activations.
     """
 
-    n_headings: int
+    n_outputs: int
     hidden: tuple[int, ...] = (250, 50)
 
     @nn.compact
@@ -121,7 +123,7 @@ class SensingActor(nn.Module):
         x = obs
         for index, width in enumerate(self.hidden):
             x = nn.relu(nn.Dense(width, name=f"hidden_{index}")(x))
-        return nn.Dense(self.n_headings, name="logits")(x)
+        return nn.Dense(self.n_outputs, name="logits")(x)
 
 
 class SensingCritic(nn.Module):
@@ -143,10 +145,10 @@ def make_networks(env_params: environment.EnvParams, actor_hidden: tuple[int, ..
                   critic_hidden: int) -> tuple[nn.Module, nn.Module]:
     """The actor and critic for an environment: of the cell index (the paper's) or, where
     the environment observes a sense vector, MLPs of it."""
+    outputs = policy_head.output_size(env_params)
     if not env_params.sees_cell:
-        return (SensingActor(env_params.n_headings, tuple(actor_hidden)),
-                SensingCritic(critic_hidden))
-    actor = Actor(env_params.n_cells, env_params.n_headings, tuple(actor_hidden))
+        return SensingActor(outputs, tuple(actor_hidden)), SensingCritic(critic_hidden)
+    actor = Actor(env_params.n_cells, outputs, tuple(actor_hidden))
     return actor, Critic(env_params.n_cells, critic_hidden)
 
 
@@ -162,7 +164,7 @@ def current_rows(variables, cells: Array) -> tuple[Array, dict]:
 
 def batch_ndim(variables) -> int:
     """How many leading batch axes (seeds, sweep values) an actor's variables carry: those
-    before its output layer's (width, n_headings) kernel, cell table or not."""
+    before its output layer's (width, outputs) kernel, cell table or not."""
     return variables["params"]["logits"]["kernel"].ndim - 2
 
 
@@ -199,8 +201,8 @@ def with_rows(module: nn.Module, variables, cells: Array) -> tuple[nn.Module, di
 def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvParams,
                    key: Array | None = None, start: Array | None = None,
                    target: Array | None = None):
-    """Runs the greedy (argmax) policy once from the start (or from ``start``) to the
-    target (or to ``target``).
+    """Runs the greedy policy (the argmax heading, or a continuous policy's mean angle) once
+    from the start (or from ``start``) to the target (or to ``target``).
 
     Args:
         actor: the policy network.
@@ -216,7 +218,7 @@ def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvPa
     """
     def policy(key, obs):
         del key
-        return jnp.argmax(actor.apply(actor_params, obs)).astype(jnp.int32)
+        return policy_head.greedy(actor.apply(actor_params, obs), env_params)
 
     return environment.rollout(jax.random.key(0) if key is None else key, env_params, policy,
                                start, target)

@@ -5,8 +5,8 @@ slots (a slot whose episode ends starts the next one, so few simulated steps are
 ``monte_carlo_batch`` takes their returns (``episodic_a2c``); ``collect_steps`` steps
 ``n_envs`` auto-resetting episodes ``n_steps`` times and ``gae_batch`` takes GAE (``a2c``,
 ``ppo``). Either way the samples end up summed per cell in a ``cell_batch.CellBatch``; with
-an observation beyond the cell (``EnvParams.observation``) ``gae_batch`` keeps them one by
-one in a ``sample_batch.SampleBatch``.
+an observation beyond the cell (``EnvParams.observation``) or continuous headings
+``gae_batch`` keeps them one by one in a ``sample_batch.SampleBatch``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from apnjax import env as environment
-from apnjax.agents import cell_batch, networks, returns, sample_batch
+from apnjax.agents import cell_batch, networks, policy_head, returns, sample_batch
 
 if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.config import TrainConfig
@@ -69,17 +69,10 @@ def _episode_starts(key: Array, cfg: TrainConfig, count: int):
     return jax.vmap(episode_start, in_axes=(0, None))(jax.random.split(key, count), cfg)
 
 
-def _sample_from(key: Array, log_probs: Array) -> tuple[Array, Array]:
-    """Samples one action per row of ``log_probs`` (by inverse CDF: one uniform per row)."""
-    cumulative = jnp.cumsum(jnp.exp(log_probs), axis=-1)
-    uniform = jax.random.uniform(key, log_probs.shape[:-1] + (1,)) * cumulative[..., -1:]
-    action = jnp.minimum(jnp.sum(cumulative < uniform, axis=-1), log_probs.shape[-1] - 1)
-    log_prob = jnp.take_along_axis(log_probs, action[..., None], -1)[..., 0]
-    return action.astype(jnp.int32), log_prob
-
-
-def _sample(key: Array, actor: networks.Actor, params, obs: Array) -> tuple[Array, Array]:
-    return _sample_from(key, jax.nn.log_softmax(actor.apply(params, obs)))
+def _sample(key: Array, actor: networks.Actor, params, obs: Array,
+            env_params) -> tuple[Array, Array]:
+    dist = policy_head.distribution(actor.apply(params, obs), env_params)
+    return policy_head.sample(key, dist, env_params)
 
 
 class Episodes(NamedTuple):
@@ -124,7 +117,7 @@ def collect_episodes(key: Array, actor: networks.Actor, params, cfg: TrainConfig
         key, action_key = jax.random.split(carry["key"])
         episode, t = carry["episode"], carry["t"]
         active = episode >= 0
-        action, _ = _sample(action_key, actor, params, carry["obs"])
+        action, _ = _sample(action_key, actor, params, carry["obs"], env_params)
         obs, state, reward, terminated, truncated, info = step(
             _env_keys(key, slots, env_params), carry["state"], action, env_params
         )
@@ -160,7 +153,7 @@ def collect_episodes(key: Array, actor: networks.Actor, params, cfg: TrainConfig
         episode=jnp.arange(slots), t=jnp.zeros(slots, jnp.int32),
         started=jnp.int32(slots), finished=jnp.int32(0),
         cells=jnp.zeros((episodes, max_steps), jnp.int32),
-        actions=jnp.zeros((episodes, max_steps), jnp.int32),
+        actions=jnp.zeros((episodes, max_steps), env_params.action_dtype),
         rewards=jnp.zeros((episodes, max_steps)),
         lengths=jnp.zeros(episodes, jnp.int32), arrived=jnp.zeros(episodes, bool),
         iterations=jnp.int32(0),
@@ -264,16 +257,17 @@ def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
     if env_params.sees_cell and n_envs * n_steps >= env_params.n_cells:
         # More forward passes than cells: evaluate the policy of every cell once (the
         # parameters do not change during the rollout) and look it up.
-        table = jax.nn.log_softmax(actor.apply(params, jnp.arange(env_params.n_cells)))
+        table = policy_head.distribution(actor.apply(params, jnp.arange(env_params.n_cells)),
+                                         env_params)
 
-        def log_policy(obs):
+        def policy(obs):
             return table[obs]
     else:
-        def log_policy(obs):
-            return jax.nn.log_softmax(actor.apply(params, obs))
+        def policy(obs):
+            return policy_head.distribution(actor.apply(params, obs), env_params)
 
     def one_step(pool, step_key):
-        action, log_prob = _sample_from(step_key, log_policy(pool.obs))
+        action, log_prob = policy_head.sample(step_key, policy(pool.obs), env_params)
         obs, state, reward, terminated, truncated, info = step(
             _env_keys(step_key, n_envs, env_params), pool.state, action, env_params)
         done = terminated | truncated
@@ -318,9 +312,9 @@ def gae_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, crit
     if cfg.algorithm.normalize_advantages:
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
     weight = jnp.full(advantages.shape, 1.0 / advantages.size)
-    if not cfg.env.sees_cell:
+    if sample_batch.per_sample(cfg.env):
         return sample_batch.SampleBatch(
-            obs=trans.obs.reshape(-1, trans.obs.shape[-1]), actions=trans.actions.reshape(-1),
+            obs=trans.obs.reshape((-1, *trans.obs.shape[2:])), actions=trans.actions.reshape(-1),
             weight=weight.reshape(-1), advantages=advantages.reshape(-1),
             targets=targets.reshape(-1),
             old_log_prob=trans.log_probs.reshape(-1) if keep_log_probs else None)

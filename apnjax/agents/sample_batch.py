@@ -1,9 +1,10 @@
-"""A batch kept sample by sample, for networks of a sense vector (not a cell index).
+"""A batch kept sample by sample, for networks of a sense vector or continuous headings.
 
-A cell-index network's loss can be summed per distinct cell (``cell_batch``); a network of a
-continuous observation sees a different input at every sample, so its loss is the plain
-weighted sum over the samples: the same policy-gradient or PPO-clipped surrogate, entropy
-bonus and value loss as ``cell_batch``'s, and an ordinary dense gradient.
+A cell-index network's loss over discrete headings can be summed per distinct (cell, action)
+pair (``cell_batch``); a network of a continuous observation sees a different input at
+every sample, and a continuous heading is a different action at every sample, so there the
+loss is the plain weighted sum over the samples: the same policy-gradient or PPO-clipped
+surrogate, entropy bonus and value loss as ``cell_batch``'s, and an ordinary dense gradient.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from apnjax.agents import policy_head
 
 if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.agents.cell_batch import Networks
@@ -24,7 +27,7 @@ class SampleBatch(NamedTuple):
     """One update's samples, flattened.
 
     Attributes:
-        obs: (B, d) the observations.
+        obs: (B, d) the observations (or (B,) cells).
         actions: (B,) the actions taken.
         weight: (B,) each sample's weight in the policy, entropy and value losses.
         advantages: (B,) the advantage estimates.
@@ -40,10 +43,16 @@ class SampleBatch(NamedTuple):
     old_log_prob: Any
 
 
+def per_sample(env_params) -> bool:
+    """Whether an environment's batches are kept sample by sample (a ``SampleBatch``): a
+    sense vector is observed, or the headings are continuous."""
+    return not env_params.sees_cell or env_params.continuous_headings
+
+
 def _loss(actor_params, critic_params, batch: SampleBatch, nets: Networks,
           cfg: TrainConfig) -> Array:
-    log_probs = jax.nn.log_softmax(nets.actor.apply(actor_params, batch.obs))
-    taken = jnp.take_along_axis(log_probs, batch.actions[:, None], axis=-1)[:, 0]
+    dist = policy_head.distribution(nets.actor.apply(actor_params, batch.obs), cfg.env)
+    taken = policy_head.log_prob(dist, batch.actions, cfg.env)
     weighted = batch.weight * batch.advantages
     clip = cfg.algorithm.ratio_clip
     if clip is None:  # the plain policy gradient (A2C)
@@ -52,7 +61,7 @@ def _loss(actor_params, critic_params, batch: SampleBatch, nets: Networks,
         ratio = jnp.exp(taken - batch.old_log_prob)
         surrogate = jnp.minimum(ratio * weighted,
                                 jnp.clip(ratio, 1.0 - clip, 1.0 + clip) * weighted)
-    entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
+    entropy = policy_head.entropy(dist, cfg.env)
     actor_loss = -jnp.sum(surrogate) - cfg.algorithm.entropy_coef * jnp.sum(batch.weight
                                                                            * entropy)
     values = nets.critic.apply(critic_params, batch.obs)
@@ -66,4 +75,4 @@ def sample_gradients(nets: Networks, actor_params, critic_params, batch: SampleB
     return jax.grad(_loss, argnums=(0, 1))(actor_params, critic_params, batch, nets, cfg)
 
 
-__all__ = ["SampleBatch", "sample_gradients"]
+__all__ = ["SampleBatch", "per_sample", "sample_gradients"]

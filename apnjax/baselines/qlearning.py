@@ -129,10 +129,11 @@ def make_train(
 
     Raises:
         TypeError: ``params`` is not an ``EnvParams`` or ``n_steps`` not an integer.
-        ValueError: rates outside their ranges or ``n_steps`` < 1.
+        ValueError: rates outside their ranges, ``n_steps`` < 1 or continuous headings.
     """
     if not isinstance(params, EnvParams):
         raise TypeError(f"params must be an apnjax.env.EnvParams, got {type(params).__name__}")
+    _checks.discrete_headings("tabular Q-learning", params)
     epsilon_final = epsilon if epsilon_final is None else epsilon_final
     _check_rates(n_steps, learning_rate, epsilon, epsilon_final, discount)
     n_actions = params.n_headings

@@ -364,6 +364,7 @@ def fly(solution: StochasticSolution, params, episodes: int = 2000, key: int = 0
     Returns:
         The ``Flights``.
     """
+    _checks.discrete_headings("a stochastic solution's policy", params)
     if int(np.max(solution.actions)) >= params.n_headings:
         raise ValueError("the solution's headings do not match params.n_headings")
     return fly_policy(functools.partial(node_actions, solution), params, episodes, key)

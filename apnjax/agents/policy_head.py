@@ -1,0 +1,89 @@
+"""The policy's distribution over actions, made from the actor's output.
+
+Discrete headings (the paper's): the actor outputs logits over the ``n_headings`` headings
+and the policy is their softmax. Continuous headings (``EnvParams(n_headings=None)``): the
+actor outputs three numbers (a, b, s) and the policy is a Gaussian over the heading angle with
+mean atan2(b, a) (a direction with no seam at +-pi) and log standard deviation
+``MIN_LOG_STD + softplus(s - MIN_LOG_STD)`` (about s, never below ``MIN_LOG_STD``; s = 0 at
+initialisation gives a spread of about one radian). The environment steers at the angle
+modulo 2 pi, so the Gaussian over the real line is an exact policy (a wrapped Gaussian over
+the circle) whose likelihood ratios and policy gradients are those of the unwrapped sample.
+
+``distribution(outputs, env)`` turns the output into the distribution's parameters (the
+log-probabilities, or the mean angle and the log standard deviation); ``sample``,
+``log_prob`` and ``entropy`` read those; ``greedy`` gives the greedy action of an output.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+# The narrowest continuous policy: a spread of exp(-5) = 0.4 degrees.
+MIN_LOG_STD = -5.0
+_GAUSSIAN_ENTROPY = 0.5 * math.log(2.0 * math.pi * math.e)
+
+
+def output_size(env_params) -> int:
+    """The width of the actor's output for an environment's actions."""
+    return 3 if env_params.continuous_headings else env_params.n_headings
+
+
+def distribution(outputs: Array, env_params) -> Array:
+    """The distribution's parameters along the last axis: log pi(m) of every heading, or
+    (mean angle, log standard deviation) of the continuous heading."""
+    if not env_params.continuous_headings:
+        return jax.nn.log_softmax(outputs)
+    mean = jnp.arctan2(outputs[..., 1], outputs[..., 0])
+    log_std = MIN_LOG_STD + jax.nn.softplus(outputs[..., 2] - MIN_LOG_STD)
+    return jnp.stack([mean, log_std], axis=-1)
+
+
+def sample(key: Array, dist: Array, env_params) -> tuple[Array, Array]:
+    """One action per row of ``dist`` and its log-probability."""
+    if env_params.continuous_headings:
+        mean, log_std = dist[..., 0], dist[..., 1]
+        noise = jax.random.normal(key, mean.shape)
+        action = mean + jnp.exp(log_std) * noise
+        return action, _gaussian_log_prob(noise, log_std)
+    # By inverse CDF: one uniform per row.
+    cumulative = jnp.cumsum(jnp.exp(dist), axis=-1)
+    uniform = jax.random.uniform(key, dist.shape[:-1] + (1,)) * cumulative[..., -1:]
+    action = jnp.minimum(jnp.sum(cumulative < uniform, axis=-1), dist.shape[-1] - 1)
+    log_prob = jnp.take_along_axis(dist, action[..., None], -1)[..., 0]
+    return action.astype(jnp.int32), log_prob
+
+
+def log_prob(dist: Array, actions: Array, env_params) -> Array:
+    """log pi(action) under ``dist`` (row by row)."""
+    if env_params.continuous_headings:
+        mean, log_std = dist[..., 0], dist[..., 1]
+        return _gaussian_log_prob((actions - mean) * jnp.exp(-log_std), log_std)
+    return jnp.take_along_axis(dist, actions[..., None], axis=-1)[..., 0]
+
+
+def entropy(dist: Array, env_params) -> Array:
+    """The entropy of each row's distribution (differential for continuous headings)."""
+    if env_params.continuous_headings:
+        return _GAUSSIAN_ENTROPY + dist[..., 1]
+    return -jnp.sum(jnp.exp(dist) * dist, axis=-1)
+
+
+def greedy(outputs: Array, env_params) -> Array:
+    """The greedy action of the actor's output: the most likely heading index, or the mean
+    angle."""
+    if env_params.continuous_headings:
+        return jnp.arctan2(outputs[..., 1], outputs[..., 0])
+    return jnp.argmax(outputs, axis=-1).astype(jnp.int32)
+
+
+def _gaussian_log_prob(standardised: Array, log_std: Array) -> Array:
+    return -0.5 * standardised**2 - log_std - 0.5 * math.log(2.0 * math.pi)
+
+
+__all__ = ["MIN_LOG_STD", "distribution", "entropy", "greedy", "log_prob", "output_size",
+           "sample"]
