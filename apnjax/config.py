@@ -74,11 +74,11 @@ class TrainConfig:
         if per_sample(self.env):
             what = ("continuous headings (env.n_headings=None)" if self.env.sees_cell else
                     f"env.observation={self.env.observation!r} (a sense vector)")
-            if not isinstance(self.algorithm, VectorisedHyperparameters):
+            if not (self.env.sees_cell
+                    or isinstance(self.algorithm, VectorisedHyperparameters)):
                 raise ValueError(
                     f"{what} trains with A2C or PPO on auto-resetting episodes (e.g. "
-                    f"config.fast); {type(self.algorithm).__name__} learns per cell and "
-                    "discrete heading only"
+                    f"config.fast); {type(self.algorithm).__name__} observes cells only"
                 )
             if self.algorithm.row_updates != "dense":
                 raise ValueError(
@@ -126,7 +126,8 @@ def paper(env, **changes) -> TrainConfig:
     """The paper's recipe: its A2C (SI Algorithm 1, ``EpisodicA2C``) at its settings.
 
     Adam runs as PyTorch's does, over every parameter, computed on the visited table rows only
-    (``row_updates="deferred"``: equal to ``"dense"`` up to Adam's eps, about 3x faster).
+    (``row_updates="deferred"``: equal to ``"dense"`` up to Adam's eps, about 3x faster;
+    ``"dense"`` itself with continuous headings, whose batch is kept sample by sample).
 
     Args:
         env: an ``EnvParams``, or a ``Preset``: then the run is the paper's training length
@@ -143,8 +144,10 @@ def paper(env, **changes) -> TrainConfig:
         # shear-II, 170k episodes, 4/4 at +1.2%); free, the discounted policy loiters to the
         # time-out (0/2 arrive).
         changes.setdefault("timeout_penalty_multiplier", env.env.boundary_penalty_multiplier)
-    # Deferred rows: the paper's (PyTorch's) dense Adam, at the cost of the visited rows.
-    cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C(row_updates="deferred")),
+    # Deferred rows: the paper's (PyTorch's) dense Adam, at the cost of the visited rows; a
+    # batch kept per sample (continuous headings) has no visited rows: plain dense Adam.
+    row_updates = "dense" if per_sample(_env(env)) else "deferred"
+    cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C(row_updates=row_updates)),
                   **changes)
     if isinstance(env, Preset) and "n_updates" not in length:
         # Table B.1 counts episodes: the updates follow from the episodes per update.

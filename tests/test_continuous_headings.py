@@ -3,6 +3,7 @@ head and training with it."""
 
 import dataclasses
 import math
+from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,7 @@ from test_train import SMALL, TINY
 
 import apnjax
 from apnjax import agents, analysis, config, env, storage, training
-from apnjax.agents import cell_batch, policy_head, sample_batch
+from apnjax.agents import cell_batch, policy_head, rollouts, sample_batch
 from apnjax.baselines import qlearning
 
 CONTINUOUS = dataclasses.replace(SMALL, n_headings=None)
@@ -150,9 +151,39 @@ def test_training_with_continuous_headings_runs_and_flies_its_angles(algorithm, 
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_the_papers_episodic_a2c_takes_continuous_headings():
+    cfg = config.paper(CONTINUOUS, **TINY, n_updates=4, curve_every=2, episodes_per_update=4,
+                       episode_slots=2)
+    assert cfg.algorithm.row_updates == "dense"
+    result = training.train(cfg, seeds=2, progress=False)
+    assert result.greedy.actions.dtype == jnp.float32
+    assert np.all(np.isfinite(np.asarray(result.curves.mean_length)))
+
+
+def test_the_episodes_kept_per_sample_give_the_cell_batchs_gradients():
+    # Discrete headings, both ways: the per-sample Monte-Carlo batch (what continuous
+    # headings use) and the batch summed per (cell, action) have the same gradients.
+    cfg = config.paper(SMALL, **TINY, episodes_per_update=4, episode_slots=2,
+                       row_updates="dense")
+    nets = cell_batch.networks_for(cfg)
+    key = jax.random.key(3)
+    actor_params = nets.actor.init(key, jnp.int32(0))
+    critic_params = nets.critic.init(jax.random.fold_in(key, 1), jnp.int32(0))
+    episodes = rollouts.collect_episodes(jax.random.fold_in(key, 2), nets.actor, actor_params,
+                                         cfg)
+    per_cell = rollouts.monte_carlo_batch(episodes, nets.critic, critic_params, cfg)
+    grads = cell_batch.cell_gradients(nets, actor_params, critic_params, per_cell, cfg)
+    with mock.patch.object(sample_batch, "per_sample", lambda env_params: True):
+        samples = rollouts.monte_carlo_batch(episodes, nets.critic, critic_params, cfg)
+    assert isinstance(samples, sample_batch.SampleBatch)
+    again = sample_batch.sample_gradients(nets, actor_params, critic_params, samples, cfg)
+    for ours, theirs in zip(jax.tree.leaves(again), jax.tree.leaves(grads), strict=True):
+        np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=2e-4, atol=1e-7)
+
+
 def test_what_cannot_take_continuous_headings_says_so():
     with pytest.raises(ValueError, match="trains with A2C or PPO"):
-        config.paper(CONTINUOUS)
+        config.paper(dataclasses.replace(CONTINUOUS, observation=("position",)))
     with pytest.raises(ValueError, match="use row_updates='dense'"):
         config.replace(config.fast(CONTINUOUS), row_updates="lazy")
     with pytest.raises(ValueError, match="tabular Q-learning chooses among discrete"):

@@ -165,7 +165,8 @@ def collect_episodes(key: Array, actor: networks.Actor, params, cfg: TrainConfig
 
 def monte_carlo_batch(episodes: Episodes, critic: networks.Critic, critic_params, cfg: TrainConfig,
                 axes=None) -> cell_batch.CellBatch:
-    """The paper's update targets (Algorithm 1), summed per cell.
+    """The paper's update targets (Algorithm 1), summed per cell (kept per sample with
+    continuous headings).
 
     Q is the discounted return to go, A = Q - V(s); the policy loss
     -(1/K) sum_i sum_t log pi A gives every sample the actor weight 1/K and the critic loss
@@ -179,7 +180,7 @@ def monte_carlo_batch(episodes: Episodes, critic: networks.Critic, critic_params
         axes: vmap axis names shared by the seeds, or None.
 
     Returns:
-        The ``cell_batch.CellBatch``.
+        The ``cell_batch.CellBatch`` (or ``sample_batch.SampleBatch``).
     """
     n_episodes, max_steps = episodes.cells.shape
     live = jnp.arange(max_steps) < episodes.lengths[:, None]
@@ -190,6 +191,13 @@ def monte_carlo_batch(episodes: Episodes, critic: networks.Critic, critic_params
     value_weight = jnp.broadcast_to(
         1.0 / (n_episodes * jnp.maximum(episodes.lengths, 1)[:, None]), live.shape
     )
+    if sample_batch.per_sample(cfg.env):
+        return sample_batch.SampleBatch(
+            obs=episodes.cells.reshape(-1), actions=episodes.actions.reshape(-1),
+            weight=jnp.where(live, actor_weight, 0.0).reshape(-1),
+            advantages=jnp.where(live, returns_to_go - values_of, 0.0).reshape(-1),
+            targets=returns_to_go.reshape(-1), old_log_prob=None,
+            value_weight=jnp.where(live, value_weight, 0.0).reshape(-1))
     return cell_batch.aggregate(index, episodes.actions, live, actor_weight,
                            returns_to_go - values_of, value_weight, returns_to_go, None,
                            cfg.env.n_headings)

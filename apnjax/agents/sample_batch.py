@@ -33,6 +33,8 @@ class SampleBatch(NamedTuple):
         advantages: (B,) the advantage estimates.
         targets: (B,) the value targets.
         old_log_prob: (B,) log pi_old(a|s) of the rollout (PPO), or None.
+        value_weight: (B,) each sample's weight in the value loss where it differs from
+            ``weight`` (the paper's A2C: 1 / (K T_i)), or None.
     """
 
     obs: Array
@@ -41,6 +43,7 @@ class SampleBatch(NamedTuple):
     advantages: Array
     targets: Array
     old_log_prob: Any
+    value_weight: Any = None
 
 
 def per_sample(env_params) -> bool:
@@ -65,7 +68,8 @@ def _loss(actor_params, critic_params, batch: SampleBatch, nets: Networks,
     actor_loss = -jnp.sum(surrogate) - cfg.algorithm.entropy_coef * jnp.sum(batch.weight
                                                                            * entropy)
     values = nets.critic.apply(critic_params, batch.obs)
-    critic_loss = jnp.sum(batch.weight * (values - batch.targets) ** 2)
+    value_weight = batch.weight if batch.value_weight is None else batch.value_weight
+    critic_loss = jnp.sum(value_weight * (values - batch.targets) ** 2)
     return actor_loss + critic_loss
 
 
