@@ -58,9 +58,13 @@ def test_the_gaussian_head_matches_scipy_and_its_samples():
     dist = policy_head.distribution(outputs, CONTINUOUS)
     mean, log_std = np.asarray(dist[:, 0]), np.asarray(dist[:, 1])
     np.testing.assert_allclose(mean, np.arctan2([1.0, 0.5, -1.0], [1.0, -2.0, 0.0]), rtol=1e-6)
-    # About s, never below the floor.
-    np.testing.assert_allclose(log_std[:2], [0.0067153, -3.0 + 0.1269280], rtol=1e-4)
-    assert log_std[2] > policy_head.MIN_LOG_STD
+    # About s + log(pi) (pi radians at s = 0), never below the floor.
+    floor = policy_head.MIN_LOG_STD
+    np.testing.assert_allclose(log_std[:2], floor + np.log1p(np.exp(np.array([0.0, -3.0])
+                                                                  + np.log(np.pi) - floor)),
+                               rtol=1e-5)
+    assert abs(log_std[0] - np.log(np.pi)) < 0.01 and abs(log_std[1] - (np.log(np.pi) - 3)) < 0.2
+    assert log_std[2] > floor
     np.testing.assert_allclose(np.asarray(policy_head.greedy(outputs, CONTINUOUS)), mean,
                                rtol=1e-6)
     actions = jnp.array([0.3, 2.0, -1.5])
@@ -109,8 +113,8 @@ def test_the_per_sample_policy_gradient_is_that_of_the_gaussian():
     def by_hand(params):
         out = nets.actor.apply(params, cells)
         mean = jnp.arctan2(out[:, 1], out[:, 0])
-        sd = jnp.exp(policy_head.MIN_LOG_STD + jax.nn.softplus(out[:, 2]
-                                                               - policy_head.MIN_LOG_STD))
+        floor = policy_head.MIN_LOG_STD
+        sd = jnp.exp(floor + jax.nn.softplus(out[:, 2] + jnp.log(jnp.pi) - floor))
         log_prob = jax.scipy.stats.norm.logpdf(actions, mean, sd)
         return -jnp.sum(0.25 * advantages * log_prob)
 

@@ -4,8 +4,9 @@ Discrete headings (the paper's): the actor outputs logits over the ``n_headings`
 and the policy is their softmax. Continuous headings (``EnvParams(n_headings=None)``): the
 actor outputs three numbers (a, b, s) and the policy is a Gaussian over the heading angle with
 mean atan2(b, a) (a direction with no seam at +-pi) and log standard deviation
-``MIN_LOG_STD + softplus(s - MIN_LOG_STD)`` (about s, never below ``MIN_LOG_STD``; s = 0 at
-initialisation gives a spread of about one radian). The environment steers at the angle
+``MIN_LOG_STD + softplus(s + INITIAL_LOG_STD - MIN_LOG_STD)`` (about s + INITIAL_LOG_STD,
+never below ``MIN_LOG_STD``; s = 0 at initialisation gives a spread of about pi radians, a
+nearly uniform heading). The environment steers at the angle
 modulo 2 pi, so the Gaussian over the real line is an exact policy (a wrapped Gaussian over
 the circle) whose likelihood ratios and policy gradients are those of the unwrapped sample.
 
@@ -25,6 +26,12 @@ Array = jax.Array
 
 # The narrowest continuous policy: a spread of exp(-5) = 0.4 degrees.
 MIN_LOG_STD = -5.0
+# The spread at initialisation (output s = 0): pi radians, nearly uniform once wrapped to the
+# circle, as the discrete head's initial softmax is. A spread of one radian instead made the
+# initial policy follow each cell's random mean direction, a random vector field that traps
+# or ejects the swimmer: on linear-I no sampled episode found the target (2 seeds x 800
+# updates).
+INITIAL_LOG_STD = math.log(math.pi)
 _GAUSSIAN_ENTROPY = 0.5 * math.log(2.0 * math.pi * math.e)
 
 
@@ -39,7 +46,7 @@ def distribution(outputs: Array, env_params) -> Array:
     if not env_params.continuous_headings:
         return jax.nn.log_softmax(outputs)
     mean = jnp.arctan2(outputs[..., 1], outputs[..., 0])
-    log_std = MIN_LOG_STD + jax.nn.softplus(outputs[..., 2] - MIN_LOG_STD)
+    log_std = MIN_LOG_STD + jax.nn.softplus(outputs[..., 2] + INITIAL_LOG_STD - MIN_LOG_STD)
     return jnp.stack([mean, log_std], axis=-1)
 
 
