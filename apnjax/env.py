@@ -717,7 +717,7 @@ def rollout(key: Array, params: EnvParams, policy, start=None, target=None) -> T
     Args:
         key: PRNG key, split for the policy at each step.
         params: the environment.
-        policy: pure function of (key, obs) returning an integer action.
+        policy: pure function of (key, obs) returning an action (``EnvParams.action_dtype``).
         start: (2,) where the episode starts (default ``params.start``, also when the
             environment draws training starts from a ``start_box``): e.g. points a policy
             never trained from.
@@ -742,7 +742,7 @@ def fly_feedback(key: Array, params: EnvParams, policy) -> Trajectory:
     Args:
         key: PRNG key of the episode (its noise).
         params: the environment.
-        policy: pure function of the position (2,) returning an integer action.
+        policy: pure function of the position (2,) returning an action.
 
     Returns:
         A ``Trajectory``.

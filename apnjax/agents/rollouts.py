@@ -5,8 +5,8 @@ slots (a slot whose episode ends starts the next one, so few simulated steps are
 ``monte_carlo_batch`` takes their returns (``episodic_a2c``); ``collect_steps`` steps
 ``n_envs`` auto-resetting episodes ``n_steps`` times and ``gae_batch`` takes GAE (``a2c``,
 ``ppo``). Either way the samples end up summed per cell in a ``cell_batch.CellBatch``; with
-an observation beyond the cell (``EnvParams.observation``) or continuous headings
-``gae_batch`` keeps them one by one in a ``sample_batch.SampleBatch``.
+an observation beyond the cell (``EnvParams.observation``) or continuous headings they are
+kept one by one in a ``sample_batch.SampleBatch``.
 """
 
 from __future__ import annotations
