@@ -49,6 +49,27 @@ def refined_env(env: EnvParams, factor: int = 2, *, cells: bool = True) -> EnvPa
     )
 
 
+def scaled_env(env: EnvParams, step_factor: float, cell_factor: float = 1.0) -> EnvParams:
+    """``env`` discretised at ``step_factor`` times its step, target radius and cell width
+    (cells ``cell_factor`` times finer still), with the same time limit and the same domain:
+    the coarsest level of a refinement chain (``scaled_env(env, 2)``, then ``refine``).
+
+    The numbers of cells are rounded, so a cell is only about ``step_factor / cell_factor``
+    times as wide as before.
+
+    Raises:
+        ValueError: a factor that is not positive, or that leaves fewer than 2 cells a side.
+    """
+    _checks.positive("step_factor", step_factor)
+    _checks.positive("cell_factor", cell_factor)
+    nx, ny = env.resolution
+    return dataclasses.replace(
+        env, dt=env.dt * step_factor, target_radius=env.target_radius * step_factor,
+        resolution=(round(nx / step_factor * cell_factor), round(ny / step_factor * cell_factor)),
+        max_steps=max(1, round(env.max_steps / step_factor)), substeps=None,
+    )
+
+
 def parent_cells(coarse: EnvParams, fine: EnvParams) -> np.ndarray:
     """For every cell of ``fine`` (in observation order), the ``coarse`` cell that holds it."""
     return np.asarray(cell_index(cell_centers(fine), coarse))
@@ -123,4 +144,4 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
                                                       progress, started))
 
 
-__all__ = ["parent_cells", "prolong", "refine", "refined_env"]
+__all__ = ["parent_cells", "prolong", "refine", "refined_env", "scaled_env"]

@@ -25,17 +25,12 @@ import numpy as np
 import apnjax
 from apnjax import config
 from apnjax.optimal.reference import optimal_reference
-from apnjax.refinement import refine
+from apnjax.refinement import refine, scaled_env
 
 
 def _level_env(name: str, coarsest: float, cell_factor: int, per_time: bool):
-    base = apnjax.preset(name).env
-    nx, ny = base.resolution
-    dt = base.dt * coarsest
-    return dataclasses.replace(
-        base, dt=dt, target_radius=base.target_radius * coarsest,
-        resolution=(round(nx / coarsest * cell_factor), round(ny / coarsest * cell_factor)),
-        max_steps=round(base.max_steps / coarsest), substeps=None, charge_partial_step=per_time)
+    env = scaled_env(apnjax.preset(name).env, coarsest, cell_factor)
+    return dataclasses.replace(env, charge_partial_step=per_time)
 
 
 def _row(result, seconds: float) -> str:

@@ -100,11 +100,12 @@ def test_k_sweep_runs_one_row_and_one_path_panel_per_strength(tmp_path, monkeypa
 def test_discretisation_convergence_runs_every_level(tmp_path, monkeypatch):
     notebook = _run("discretisation_convergence", tmp_path, monkeypatch)
     text = _text(notebook)
-    levels = re.findall(r"^linear-I +(joint|cells) x(\S+) +T\* = (\S+)", text, flags=re.M)
-    assert [(kind, float(f)) for kind, f, _ in levels] == [("joint", 2.0), ("joint", 1.0),
-                                                           ("cells", 1.0)]
+    levels = re.findall(r"^linear-I +whole-step +h x(\S+) +T\* = (\S+) +(\d+)/2 reach", text,
+                        flags=re.M)
+    # The coarsest level, then one refine.
+    assert [float(f) for f, _, _ in levels] == [2.0, 1.0]
     # Each level is judged against the optimum for its own, smaller target ball.
-    times = [float(t) for _, _, t in levels]
-    assert times[0] < times[1] == times[2]
-    assert "linear-I  joint:" in text
+    times = [float(t) for _, t, _ in levels]
+    assert times[0] < times[1]
+    assert re.search(r"^linear-I +whole-step: (p = |no fit)", text, flags=re.M)
     assert _images(notebook) == 1

@@ -11,7 +11,7 @@ from test_train import SMALL, _fast, _paper
 import apnjax
 from apnjax import env
 from apnjax.agents import cell_batch
-from apnjax.refinement import parent_cells, prolong, refined_env
+from apnjax.refinement import parent_cells, prolong, refined_env, scaled_env
 from apnjax.training import TrainResult
 
 
@@ -68,3 +68,19 @@ def test_refine_refuses_the_paper_critic_and_bad_factors():
         apnjax.refine(paper, progress=False)
     with pytest.raises(ValueError, match="factor must be an integer >= 2"):
         refined_env(SMALL, 1)
+
+
+def test_a_scaled_environment_is_the_coarse_level_that_refine_halves():
+    preset_env = apnjax.preset("linear-I").env
+    coarse = scaled_env(preset_env, 2)
+    assert coarse.resolution == (26, 26) and coarse.max_steps == preset_env.max_steps // 2
+    assert float(coarse.dt) == pytest.approx(2 * preset_env.dt)
+    assert float(coarse.target_radius) == pytest.approx(2 * preset_env.target_radius)
+    assert coarse.domain == preset_env.domain and coarse.substeps >= 1
+    # Scaling by 1/2 is refining by 2; cell_factor refines the cells alone.
+    half, refined = scaled_env(SMALL, 0.5), refined_env(SMALL, 2)
+    for name in ("resolution", "max_steps", "dt", "target_radius"):
+        assert getattr(half, name) == pytest.approx(getattr(refined, name))
+    assert scaled_env(SMALL, 1, cell_factor=2).resolution == (26, 26)
+    with pytest.raises(ValueError, match="step_factor must be"):
+        scaled_env(SMALL, 0)
