@@ -81,7 +81,8 @@ class Curves(NamedTuple):
         mean_length: their mean length in steps.
         success_rate: the fraction of them that reached the target.
         live_fraction: live / simulated environment steps in the interval.
-        greedy_reached: whether the greedy (argmax) policy reaches the target at the point.
+        greedy_reached: whether the greedy policy (the argmax heading, or the mean angle of
+            continuous headings) reaches the target at the point.
         greedy_time: its exact arrival time (inf if it does not arrive).
     """
 
