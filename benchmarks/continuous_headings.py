@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import time
 
 import numpy as np
 
 import apnjax
 from apnjax import config
+from apnjax.optimal.gap import whole_step_floor
 from apnjax.optimal.reference import optimal_reference
 
 
@@ -29,7 +29,7 @@ def _row(preset: str, headings: str, result, optimum: float, seconds: float) -> 
     times = np.asarray(apnjax.evaluate(result).reflown_time, dtype=float)
     gaps = np.sort(100 * (times[np.isfinite(times)] - optimum) / optimum)
     env = result.config.env
-    floor = 100 * (math.ceil(optimum / float(env.dt) - 1e-9) * float(env.dt) / optimum - 1.0)
+    floor = 100 * whole_step_floor(optimum, env.dt)
     median = f"{np.median(gaps):+.2f}%" if gaps.size else "-"
     best = f"{gaps[0]:+.2f}%" if gaps.size else "-"
     return (f"| {preset} | {headings} | {gaps.size}/{times.size} | {median} | {best} "

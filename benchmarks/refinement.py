@@ -24,6 +24,7 @@ import numpy as np
 
 import apnjax
 from apnjax import config
+from apnjax.optimal.gap import whole_step_floor
 from apnjax.optimal.reference import optimal_reference
 from apnjax.refinement import refine, scaled_env
 
@@ -39,7 +40,7 @@ def _row(result, seconds: float) -> str:
     evaluation = apnjax.evaluate(result)
     times = np.asarray(evaluation.reflown_time, dtype=float)
     gaps = (times[np.isfinite(times)] - optimum) / optimum
-    floor = math.ceil(optimum / float(env.dt) - 1e-9) * float(env.dt) / optimum - 1.0
+    floor = whole_step_floor(optimum, env.dt)
     median = f"{100 * np.median(gaps):+.2f}%" if gaps.size else "-"
     best = f"{100 * gaps.min():+.2f}%" if gaps.size else "-"
     nx, ny = env.resolution

@@ -91,3 +91,11 @@ def test_bad_input():
     unreachable = exact(fields.linear(0.5), (3.0, 0.0), (1.0, 2.0))
     with pytest.raises(ValueError, match="reference"):
         optimality_gap((1.0, STRAIGHT), unreachable)
+
+
+def test_the_whole_step_floor_counts_the_optimums_steps():
+    from apnjax.optimal.gap import whole_step_floor
+
+    assert whole_step_floor(4.9405, 0.1) == pytest.approx(5.0 / 4.9405 - 1.0)
+    # An optimum of exactly five steps leaves no floor (not six by rounding).
+    assert whole_step_floor(0.5, 0.1) == pytest.approx(0.0, abs=1e-12)

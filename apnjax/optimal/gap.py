@@ -29,6 +29,13 @@ class OptimalityGap(NamedTuple):
     max_distance: float
 
 
+def whole_step_floor(optimum: float, dt: float) -> float:
+    """The smallest relative gap a learner that counts whole steps of ``dt`` can be sure of:
+    ceil(T* / dt) dt / T* - 1 (the paper's reward pays per step, so any path of the optimum's
+    step count is as good to it)."""
+    return math.ceil(optimum / float(dt) - 1e-9) * float(dt) / optimum - 1.0
+
+
 def _time_and_path(name: str, value) -> tuple[float, np.ndarray]:
     """Reads (travel time, (n, 2) path) from a result, an env Trajectory or a pair."""
     if hasattr(value, "positions") and hasattr(value, "length"):  # apnjax.env.Trajectory
