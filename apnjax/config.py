@@ -16,7 +16,8 @@ Three algorithms, each with its own hyperparameter class and file in ``apnjax.ag
 
 Two recipes build a configuration of one of them for an environment or a preset:
 ``paper(env)`` (the paper's A2C at its hyperparameters and, for a preset, at the paper's
-training length) and ``fast(env)`` (PPO at the settings that measured best on linear-I).
+training length) and ``fast(env)`` (PPO at the settings that measured best on the analytic
+presets).
 ``RECIPES`` names them for the command line.
 """
 
@@ -157,28 +158,37 @@ def paper(env, **changes) -> TrainConfig:
     return replace(cfg, **length)
 
 
+# The fast recipe's actor on the cell and the discrete headings (BENCHMARKS.md, "The actor's
+# width"): one hidden layer of 64 units.
+FAST_CELL_ACTOR = (64,)
+
+
 def fast(env, **changes) -> TrainConfig:
-    """The fast recipe: ``PPO`` at the settings that measured best on linear-I.
+    """The fast recipe: ``PPO`` at the settings that measured best on the analytic presets.
 
     256 envs x 16 steps, 2 epochs, GAE lambda 0.9, discount 0.99, Adam 3e-3 for both networks
     decaying linearly to 3e-4 over 800 updates, gradient norm 0.5, normalised advantages,
-    entropy bonus 0.01, lazy row updates (dense for an environment that observes a sense
-    vector or has continuous headings, whose batches are kept sample by sample), a critic of
-    256 hidden units (the paper's width of one unit per cell made each update about 3x slower
-    on linear-I). The paper's networks
-    (actor 250-50) and reward.
+    entropy bonus 0.01, a critic of 256 hidden units (the paper's width of one unit per cell
+    made each update about 3x slower on linear-I), the paper's reward. On the cell and the 60
+    headings the actor has one hidden layer of 64 units, cell table -> ReLU -> logits, and the
+    cell table is updated by lazy row Adam; the paper's actor (250-50) left most seeds in a
+    slower basin of paths on the shear flows (BENCHMARKS.md, "The actor's width"). An
+    environment that observes a sense vector or has continuous headings, whose batches are
+    kept sample by sample, keeps the paper's actor (250-50) and dense Adam, as measured there.
 
     Args:
         env: an ``EnvParams`` or a ``Preset``.
         **changes: any field of ``TrainConfig`` or of the algorithm (see ``replace``).
     """
     env = _env(env)
+    by_sample = per_sample(env)
     algorithm = PPO(
         actor_lr=3e-3, critic_lr=3e-3, final_lr_fraction=0.1, discount=0.99, gae_lambda=0.9,
         entropy_coef=0.01, clip_eps=0.2, normalize_advantages=True, max_grad_norm=0.5,
         # A batch kept sample by sample (a sense vector, continuous headings) has no visited
         # rows to update one by one.
-        row_updates="dense" if per_sample(env) else "lazy", critic_hidden=256,
+        row_updates="dense" if by_sample else "lazy", critic_hidden=256,
+        actor_hidden=(250, 50) if by_sample else FAST_CELL_ACTOR,
     )
     cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=800, curve_every=20)
     return replace(cfg, **changes)
@@ -267,5 +277,5 @@ def replace(config: TrainConfig, **changes: Any) -> TrainConfig:
     return dataclasses.replace(config, env=env, **changes)
 
 
-__all__ = ["ALGORITHMS", "ENV_SWEEPABLE", "RECIPES", "TrainConfig", "as_config", "fast", "paper",
-           "recipe", "recipe_named", "replace", "sweepable"]
+__all__ = ["ALGORITHMS", "ENV_SWEEPABLE", "FAST_CELL_ACTOR", "RECIPES", "TrainConfig",
+           "as_config", "fast", "paper", "recipe", "recipe_named", "replace", "sweepable"]

@@ -310,7 +310,7 @@ def apnjax_figures(name: str, args) -> list[tuple[str, dict]]:
                                curve_every=args.paper_updates,
                                row_updates=args.paper_row_updates)
     fast = train_config.fast(params, n_updates=args.fast_updates, curve_every=args.fast_updates,
-                             critic_hidden=None)
+                             critic_hidden=None, actor_hidden=ACTOR_HIDDEN)
     return [
         (f"apnjax train, paper mode ({args.seeds} seeds, {args.paper_updates} updates, "
          f"{args.paper_row_updates} rows)", apnjax_train(paper, args.seeds, args.train_repeats)),

@@ -14,8 +14,9 @@ episodes in paper mode), on linear-I (k = 0.6, 53 x 53 cells, dt = 0.1).
     python benchmarks/throughput.py --tables seeds --updates 40  # every seed count over the
                                                        # same first 40 updates
 
-"Paper networks": actor 250-50, critic with one hidden unit per cell (the paper's); fast
-mode's own default critic has 256 units. Where a configuration's state would not fit in
+"Paper networks": actor 250-50, critic with one hidden unit per cell (the paper's); the
+"256" rows run the fast recipe's own networks (actor of one 64-unit layer, critic of 256
+units; before 2026-12-21 the actor was 250-50). Where a configuration's state would not fit in
 memory it is reported, not run.
 """
 
@@ -45,15 +46,18 @@ def _config(mode: str, grid: int, critic: str, updates: int | None = None) -> co
     if updates is not None:  # a fixed training phase: the first ``updates`` updates
         return dataclasses.replace(_config(mode, grid, critic), n_updates=updates,
                                    curve_every=5)
-    critic_hidden = None if critic == "paper" else 256
+    # "paper": the paper's networks (actor 250-50, one critic unit per cell); otherwise the
+    # fast recipe's own actor with a 256-unit critic.
+    networks = (dict(critic_hidden=None, actor_hidden=(250, 50)) if critic == "paper"
+                else dict(critic_hidden=256))
     # Chunks short enough for two curve points within --seconds, yet long enough that the
     # greedy evaluation at each chunk's end costs little.
     if mode == "paper":
         # The recipe's deferred rows settle the whole table at each chunk's end: 50 updates
         # (about 8 s at 20 seeds), so that one settling is shared by 50 updates.
-        return config.paper(env, n_updates=100_000, curve_every=50, critic_hidden=critic_hidden)
+        return config.paper(env, n_updates=100_000, curve_every=50, **networks)
     return config.fast(env, n_updates=100_000, curve_every=1 if critic == "paper" else 5,
-                       critic_hidden=critic_hidden)
+                       **networks)
 
 
 def state_bytes(cfg: config.TrainConfig, seeds: int) -> int:

@@ -537,6 +537,12 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert config.fast(preset("linear-I")).env == preset("linear-I").env
     fast_cfg = config.fast(preset("linear-I"))
     assert isinstance(fast_cfg.algorithm, agents.PPO) and fast_cfg.algorithm.row_updates == "lazy"
+    # The cell's actor is one hidden layer wide; a sense vector keeps the paper's (measured).
+    assert fast_cfg.algorithm.actor_hidden == config.FAST_CELL_ACTOR == (64,)
+    sensing = dataclasses.replace(preset("linear-I").env, observation=("position",))
+    assert config.fast(sensing).algorithm.actor_hidden == (250, 50)
+    assert config.fast(preset("linear-I"), actor_hidden=(250, 50)).algorithm.actor_hidden == (
+        250, 50)
     assert config.recipe("fast", preset("linear-I")) == fast_cfg
     with pytest.raises(ValueError, match="recipe must be one of"):
         config.recipe("slow", preset("linear-I"))
