@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from apnjax import config
+
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
@@ -21,9 +23,10 @@ def test_throughput_measures_a_short_run():
     row = throughput.measure("fast", seeds=2, grid=53, critic="256", seconds=1.0)
     assert row["live_steps_per_s"] > 0 and row["updates_per_s"] > 0
     assert row["live_fraction"] == 1.0 and np.isfinite(row["compile_s"])
-    # The state of 2 seeds: the 256-unit critic and the 250-50 actor on 2,809 cells, with
-    # two Adam moments for each table (lazy rows), dominate it.
-    tables = 2 * 3 * 2809 * (256 + 250) * 4 / 2**20
+    # The state of 2 seeds: the tables of the 256-unit critic and of the recipe's actor
+    # (one hidden layer, FAST_CELL_ACTOR) on 2,809 cells, with two Adam moments for each
+    # table (lazy rows), dominate it.
+    tables = 2 * 3 * 2809 * (256 + config.FAST_CELL_ACTOR[0]) * 4 / 2**20
     assert tables < row["state_mb"] < 1.2 * tables
 
 
