@@ -59,7 +59,18 @@ class NoiseComparison(NamedTuple):
 
 
 def _mean_and_error(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return costs.mean(axis=-1), costs.std(axis=-1) / np.sqrt(costs.shape[-1])
+    """The mean cost and its standard error over the last axis (the episodes).
+
+    A time-out costs inf: identical costs (one deterministic flight, even an infinite one)
+    have no spread, and a mean made infinite by some of the episodes has an infinite error,
+    never NaN.
+    """
+    mean = costs.mean(axis=-1)
+    with np.errstate(invalid="ignore"):
+        spread = costs.std(axis=-1)
+    identical = np.all(costs == costs[..., :1], axis=-1)
+    spread = np.where(identical, 0.0, np.where(np.isfinite(mean), spread, np.inf))
+    return mean, spread / np.sqrt(costs.shape[-1])
 
 
 def exit_cost(env: EnvParams) -> float:

@@ -36,6 +36,13 @@ def test_without_noise_the_optimum_and_the_plan_are_one_policy(without_noise):
         CORRIDOR.boundary_penalty_multiplier * 40 * 0.1)
 
 
+def test_the_error_of_timed_out_flights_is_never_nan():
+    costs = np.array([[np.inf, np.inf], [1.0, np.inf], [1.0, 3.0]])
+    mean, error = noise_comparison._mean_and_error(costs)
+    np.testing.assert_array_equal(mean, [np.inf, np.inf, 2.0])
+    np.testing.assert_array_equal(error, [0.0, np.inf, 1.0 / np.sqrt(2)])
+
+
 def test_the_table_and_the_figure_show_every_row(without_noise):
     rows = [without_noise, without_noise._replace(rotational_diffusion=0.3)]
     text = noise_comparison.table(rows)
