@@ -86,28 +86,28 @@ def prolong(variables, parents) -> dict:
 
 
 def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool,
-                    cells: bool):
+                    cells: bool, changes: dict):
     algorithm = cfg.algorithm
     if algorithm.critic_hidden is None:
         raise ValueError(
             "refine needs a critic of fixed width (critic_hidden); the paper's critic is as wide "
             "as the grid has cells, so its weights do not carry over to a finer grid"
         )
-    changes = dict(env=refined_env(cfg.env, factor, cells=cells))
+    refined = dict(env=refined_env(cfg.env, factor, cells=cells))
     if n_updates is not None:
         _checks.integer_at_least("n_updates", n_updates, 1)
-        changes.update(n_updates=n_updates, curve_every=math.gcd(n_updates, cfg.curve_every))
+        refined.update(n_updates=n_updates, curve_every=math.gcd(n_updates, cfg.curve_every))
     if same_horizon:
         # The same horizon in time: gamma per step of dt / factor is gamma^(1 / factor).
-        changes["discount"] = algorithm.discount ** (1.0 / factor)
+        refined["discount"] = algorithm.discount ** (1.0 / factor)
         if isinstance(algorithm, VectorisedHyperparameters):
-            changes["gae_lambda"] = algorithm.gae_lambda ** (1.0 / factor)
-    return replace(cfg, **changes)
+            refined["gae_lambda"] = algorithm.gae_lambda ** (1.0 / factor)
+    return replace(cfg, **{**refined, **changes})
 
 
 def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | None = None,
            same_horizon: bool = True, cells: bool = True, key: int = 0, progress: bool = True,
-           devices=None) -> training.TrainResult:
+           devices=None, **changes) -> training.TrainResult:
     """Trains on ``refined_env(result.config.env, factor)`` starting from ``result``'s networks.
 
     Args:
@@ -121,6 +121,8 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
             e.g. after training fine cells at a coarse step.
         key: integer seed of the fine run's rollouts.
         progress, devices: as for ``apnjax.train``.
+        **changes: fields of the fine run's config or algorithm (``config.replace``), applied
+            last, e.g. ``actor_lr=1e-3``; a ``discount`` given here is taken as it is.
 
     Returns:
         The fine ``TrainResult`` (its curves start at the fine run's first update).
@@ -129,7 +131,7 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
         ValueError: a paper-width critic, or a bad ``factor`` / ``n_updates``.
     """
     started = time.perf_counter()
-    cfg = _refined_config(result.config, factor, n_updates, same_horizon, cells)
+    cfg = _refined_config(result.config, factor, n_updates, same_horizon, cells, changes)
     parents = parent_cells(result.config.env, cfg.env)
     seeds = len(np.asarray(result.state.update))
     mesh, keys = training._seed_keys(seeds, key, devices)

@@ -60,6 +60,19 @@ def test_a_refined_run_starts_from_the_coarse_parameters():
     jax.tree.map(np.asarray, (coarse.state.actor, coarse.state.critic))  # left intact
 
 
+def test_refine_applies_changes_to_the_fine_run_after_its_own():
+    coarse = apnjax.train(_fast(), seeds=1, progress=False)
+    fine = apnjax.refine(coarse, factor=2, n_updates=1, progress=False, actor_lr=1e-3,
+                         discount=0.95)
+    assert fine.config.algorithm.actor_lr == 1e-3
+    # A discount given by hand is taken as it is, not rescaled to the finer step.
+    assert fine.config.algorithm.discount == 0.95
+    assert fine.config.algorithm.gae_lambda == pytest.approx(
+        coarse.config.algorithm.gae_lambda ** 0.5)
+    with pytest.raises(ValueError, match="no_such_field"):
+        apnjax.refine(coarse, progress=False, no_such_field=1)
+
+
 def test_refine_refuses_the_paper_critic_and_bad_factors():
     # Refused from the configuration alone, before any of the result's arrays is read.
     empty = TrainResult(*[None] * len(TrainResult._fields))
