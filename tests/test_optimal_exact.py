@@ -285,3 +285,18 @@ def test_small_shear_ball_falls_back_to_the_boundary_circle():
                               radius=radius, grid=101).flown_time
     assert solution.time <= flown + 1e-6
     assert flown / solution.time - 1 < 1e-3
+
+
+def test_small_balls_in_a_strong_linear_flow_are_found():
+    # linear-II (k = 1): the coarse ray scan missed every ball of radius <= 0.03 (rays part
+    # like e^{k t}) and called the target unreachable; the time must fall smoothly with
+    # the radius towards the point target's, entering on the ball's boundary.
+    field, start, target = fields.linear(1.0), (0.0, 0.0), (5.0, 5.0)
+    radii = (0.05, 0.03, 0.025, 0.0125, 0.0)
+    times = [exact(field, start, target, radius=radius).time for radius in radii]
+    assert np.all(np.isfinite(times)) and np.all(np.diff(times) > 0)
+    # The point lies 0.0125 beyond the smallest ball's edge, where the flow alone moves at 5.
+    assert times[-1] - times[-2] < 0.0125
+    solution = exact(field, start, target, radius=0.025)
+    assert np.linalg.norm(solution.path[-1] - np.asarray(target)) == pytest.approx(0.025,
+                                                                                   abs=1e-6)

@@ -1,10 +1,12 @@
 """Optimal references: exact Zermelo solutions, a Hamilton-Jacobi ground truth for any field,
 a certified (flown) optimum from several methods, the optimum under noise (``stochastic``),
-and the optimality gap of a path.
+the fastest cell policy the discretisation allows (``cell_policy``), and the optimality gap
+of a path.
 
 ``hj`` needs the ``hj-reachability`` package, imported only when ``hj`` runs.
 """
 
+from apnjax.optimal.cell_policy import CellPolicy, cell_policy
 from apnjax.optimal.certification import CertifiedSolution, certified
 from apnjax.optimal.gap import OptimalityGap, optimality_gap
 from apnjax.optimal.hamilton_jacobi import ACCURACIES, HJSolution, hj
@@ -13,11 +15,13 @@ from apnjax.optimal.zermelo import ExactSolution, exact
 
 __all__ = [
     "ACCURACIES",
+    "CellPolicy",
     "CertifiedSolution",
     "ExactSolution",
     "HJSolution",
     "OptimalityGap",
     "StochasticSolution",
+    "cell_policy",
     "certified",
     "exact",
     "hj",

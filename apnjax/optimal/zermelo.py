@@ -409,7 +409,7 @@ def _ball_by_boundary(make_rays, k: float, v0: float, start: np.ndarray, center:
 
     Any path into the ball first touches the circle, so this is the ball optimum. It is the
     slow but robust fallback for small balls that the coarse ray scan of ``_ball_extremal``
-    misses (seen for shear flows at radius 0.025).
+    misses (seen for shear flows at radius 0.025), and cheap for linear flows.
     """
 
     def point_time(angle: float) -> tuple[float, float]:
@@ -510,7 +510,12 @@ def exact(
         time, psi0 = _point_extremal(rays)
     else:
         time, psi0 = _ball_extremal(rays, target, radius)
-        if not math.isfinite(time) and isinstance(rays, _ShearRays):
+        if isinstance(rays, _LinearRays):
+            # Linear-flow rays part like e^{k t}, so the coarse scan misses small balls (seen
+            # at k = 1, radius 0.03); the boundary's point targets are cheap here.
+            time, psi0 = min((time, psi0),
+                             _ball_by_boundary(_LinearRays, k, v0, start, target, radius))
+        elif not math.isfinite(time):
             time, psi0 = _ball_by_boundary(_ShearRays, k, v0, start, target, radius)
     if not math.isfinite(time):
         if isinstance(rays, _ShearRays):  # never unreachable: the wall path always arrives
