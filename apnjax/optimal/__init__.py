@@ -6,7 +6,7 @@ of a path.
 ``hj`` needs the ``hj-reachability`` package, imported only when ``hj`` runs.
 """
 
-from apnjax.optimal.cell_policy import CellPolicy, cell_policy
+from apnjax.optimal.discretisation import CellPolicy, cell_policy
 from apnjax.optimal.certification import CertifiedSolution, certified
 from apnjax.optimal.gap import OptimalityGap, optimality_gap
 from apnjax.optimal.hamilton_jacobi import ACCURACIES, HJSolution, hj
