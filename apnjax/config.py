@@ -174,7 +174,8 @@ def fast(env, **changes) -> TrainConfig:
     cell table is updated by lazy row Adam; the paper's actor (250-50) left most seeds in a
     slower basin of paths on the shear flows (BENCHMARKS.md, "The actor's width"). An
     environment that observes a sense vector or has continuous headings, whose batches are
-    kept sample by sample, keeps the paper's actor (250-50) and dense Adam, as measured there.
+    kept sample by sample, keeps the paper's actor (250-50) and dense Adam, as measured there;
+    a noisy environment keeps the 250-50 actor too (measured better under noise).
 
     Args:
         env: an ``EnvParams`` or a ``Preset``.
@@ -188,7 +189,9 @@ def fast(env, **changes) -> TrainConfig:
         # A batch kept sample by sample (a sense vector, continuous headings) has no visited
         # rows to update one by one.
         row_updates="dense" if by_sample else "lazy", critic_hidden=256,
-        actor_hidden=(250, 50) if by_sample else FAST_CELL_ACTOR,
+        # Under noise the 250-50 actor measured better on linear-I (BENCHMARKS.md, "Learning
+        # under noise with the 64-unit actor").
+        actor_hidden=(250, 50) if by_sample or env.stochastic else FAST_CELL_ACTOR,
     )
     cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=800, curve_every=20)
     return replace(cfg, **changes)

@@ -541,6 +541,8 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert fast_cfg.algorithm.actor_hidden == config.FAST_CELL_ACTOR == (64,)
     sensing = dataclasses.replace(preset("linear-I").env, observation=("position",))
     assert config.fast(sensing).algorithm.actor_hidden == (250, 50)
+    noisy = dataclasses.replace(preset("linear-I").env, rotational_diffusion=0.3)
+    assert config.fast(noisy).algorithm.actor_hidden == (250, 50)
     assert config.fast(preset("linear-I"), actor_hidden=(250, 50)).algorithm.actor_hidden == (
         250, 50)
     assert config.recipe("fast", preset("linear-I")) == fast_cfg

@@ -6,8 +6,8 @@ of a path.
 ``hj`` needs the ``hj-reachability`` package, imported only when ``hj`` runs.
 """
 
-from apnjax.optimal.discretisation import CellPolicy, cell_policy
 from apnjax.optimal.certification import CertifiedSolution, certified
+from apnjax.optimal.discretisation import CellPolicy, cell_policy
 from apnjax.optimal.gap import OptimalityGap, optimality_gap
 from apnjax.optimal.hamilton_jacobi import ACCURACIES, HJSolution, hj
 from apnjax.optimal.markov_chain import StochasticSolution, stochastic
