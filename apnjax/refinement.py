@@ -93,6 +93,10 @@ def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool
             "refine needs a critic of fixed width (critic_hidden); the paper's critic is as wide "
             "as the grid has cells, so its weights do not carry over to a finer grid"
         )
+    fixed = sorted(set(changes) & {"env", "actor_hidden", "critic_hidden"})
+    if fixed:
+        raise ValueError(f"refine cannot change {', '.join(fixed)}: the fine run's environment "
+                         "is the refined one and its networks are the coarse ones, prolonged")
     refined = dict(env=refined_env(cfg.env, factor, cells=cells))
     if n_updates is not None:
         _checks.integer_at_least("n_updates", n_updates, 1)
@@ -128,7 +132,8 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
         The fine ``TrainResult`` (its curves start at the fine run's first update).
 
     Raises:
-        ValueError: a paper-width critic, or a bad ``factor`` / ``n_updates``.
+        ValueError: a paper-width critic, a bad ``factor`` / ``n_updates``, or a change of
+            ``env``, ``actor_hidden`` or ``critic_hidden``.
     """
     started = time.perf_counter()
     cfg = _refined_config(result.config, factor, n_updates, same_horizon, cells, changes)

@@ -71,6 +71,8 @@ def test_refine_applies_changes_to_the_fine_run_after_its_own():
         coarse.config.algorithm.gae_lambda ** 0.5)
     with pytest.raises(ValueError, match="no_such_field"):
         apnjax.refine(coarse, progress=False, no_such_field=1)
+    with pytest.raises(ValueError, match="cannot change actor_hidden"):
+        apnjax.refine(coarse, progress=False, actor_hidden=(8,))
 
 
 def test_refine_refuses_the_paper_critic_and_bad_factors():

@@ -3,9 +3,10 @@
 A learned agent sees only its grid cell and holds one of ``n_headings`` headings for each
 step of ``dt``. How fast can any such policy be? ``cell_policy`` builds one from the exact
 Zermelo solution: the first time the flight enters a cell, the exact optimum from the entry
-point gives the heading, rounded to the nearest of the environment's headings, and the cell
-keeps it from then on. Its flight, flown again ``refinement`` times finer, is a time that a
-cell policy truly achieves: an upper bound on the fastest cell policy. What a learned path
+point (to the target ball; in a shear flow to its centre) gives the heading, rounded to the
+nearest of the environment's headings, and the cell keeps it from then on. Its flight, flown
+again ``refinement`` times finer, takes a time that a cell policy truly achieves: an upper
+bound on the fastest cell policy's time. What a learned path
 loses beyond it is the learner's (and, with the paper's reward, the whole-step floor's), not
 the discretisation's.
 """
