@@ -754,6 +754,12 @@ def fly_feedback(key: Array, params: EnvParams, policy) -> Trajectory:
     return _episode(key, params, choose, no_inputs, params.max_steps)
 
 
+def finer_substeps(params: EnvParams, refinement: int) -> EnvParams:
+    """``params`` with ``refinement`` times its substeps: the same steps, integrated more
+    finely (how a flight is checked against the true field)."""
+    return dataclasses.replace(params, substeps=params.substeps * refinement)
+
+
 def replay(params: EnvParams, actions: Array, length=None, key: Array | None = None,
            start=None, target=None):
     """Flies a given action sequence from the start (open loop), e.g. a learned path again.
@@ -830,7 +836,7 @@ def integration_error(params: EnvParams, sequences: int = 8, refinement: int = 6
     indices = (start_heading + np.cumsum(turns, axis=1)) % n_headings
     actions = jnp.asarray(2 * np.pi * indices / n_headings if params.continuous_headings
                           else indices, params.action_dtype)
-    fine = dataclasses.replace(params, substeps=params.substeps * refinement)
+    fine = finer_substeps(params, refinement)
     flights = [jax.jit(jax.vmap(lambda a, p=p: replay(p, a)))(actions) for p in (params, fine)]
     coarse, reference = jax.tree.map(np.asarray, flights)
     end = lambda t: t.positions[np.arange(sequences), t.length]  # noqa: E731

@@ -15,7 +15,6 @@ about 1e-4; one that does not shows it here as re-flown paths that miss the targ
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -112,7 +111,7 @@ def refly(trajectories: Trajectory, env_params, refinement: int = 16) -> Traject
         steps (a path that arrived but does not arrive again ends truncated).
     """
     _checks.integer_at_least("refinement", refinement, 1)
-    fine = dataclasses.replace(env_params, substeps=env_params.substeps * refinement)
+    fine = environment.finer_substeps(env_params, refinement)
     return _refly(trajectories, fine, batch_ndim=np.ndim(trajectories.length))
 
 
@@ -302,7 +301,7 @@ def from_starts(result: TrainResult, starts, refinement: int = 16,
         raise ValueError(f"starts[{index}] {tuple(points[index])} lies inside the target ball "
                          f"(radius {float(cfg.env.target_radius):g} around "
                          f"{tuple(goals[index])})")
-    fine = dataclasses.replace(cfg.env, substeps=cfg.env.substeps * refinement)
+    fine = environment.finer_substeps(cfg.env, refinement)
     as_float32 = functools.partial(jax.numpy.asarray, dtype="float32")
     reached, times, reflown = _from_starts(result.params, as_float32(points), as_float32(goals),
                                            cfg, fine)

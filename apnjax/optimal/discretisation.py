@@ -13,7 +13,6 @@ the discretisation's.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -120,7 +119,7 @@ def cell_policy(params: EnvParams, refinement: int = 16) -> CellPolicy:
             arrived = bool(info["arrived"])
             break
     actions = np.asarray(actions, dtype=np.int32)
-    fine = dataclasses.replace(params, substeps=params.substeps * refinement)
+    fine = environment.finer_substeps(params, refinement)
     again = environment.replay(fine, jnp.asarray(actions), len(actions))
     return CellPolicy(time=float(again.arrival_time),
                       optimum=float(exact(params.field, params.start, params.target,
