@@ -1,4 +1,5 @@
-"""optimal.cell_policy: a cell policy built from exact optima, flown in the environment."""
+"""optimal.cell_policy on the analytic flows: a cell policy built from exact optima, flown in the
+environment (its look-ahead on other fields: test_sampled_data)."""
 
 import dataclasses
 
@@ -37,11 +38,15 @@ def test_on_linear_i_it_is_flyable_and_within_the_headings_error_of_the_optimum(
 
 def test_cell_policy_refuses_what_it_cannot_solve():
     params = apnjax.preset("linear-I").env
-    with pytest.raises(TypeError, match="exact optimum"):
-        cell_policy(dataclasses.replace(params, field=fields.taylor_green(0.5)))
+    with pytest.raises(TypeError, match="EnvParams"):
+        cell_policy(apnjax.preset("linear-I"))
+    with pytest.raises(ValueError, match="steady"):
+        cell_policy(dataclasses.replace(params, field=fields.double_gyre()))
     with pytest.raises(ValueError, match="finite heading set"):
         cell_policy(dataclasses.replace(params, n_headings=None))
     with pytest.raises(ValueError, match="deterministic"):
         cell_policy(dataclasses.replace(params, rotational_diffusion=0.1))
     with pytest.raises(ValueError, match="refinement"):
         cell_policy(params, refinement=0)
+    with pytest.raises(ValueError, match="optimum"):
+        cell_policy(params, optimum=-1.0)

@@ -1,7 +1,7 @@
 """Optimal references: exact Zermelo solutions, a Hamilton-Jacobi ground truth for any field,
 a certified (flown) optimum from several methods, the optimum under noise (``stochastic``),
-the fastest cell policy the discretisation allows (``cell_policy``), and the optimality gap
-of a path.
+the fastest policies the discretisation allows (``step_policy``: one heading held per step;
+``cell_policy``: one heading per cell), and the optimality gap of a path.
 
 ``hj`` needs the ``hj-reachability`` package, imported only when ``hj`` runs.
 """
@@ -11,6 +11,7 @@ from apnjax.optimal.discretisation import CellPolicy, cell_policy
 from apnjax.optimal.gap import OptimalityGap, optimality_gap
 from apnjax.optimal.hamilton_jacobi import ACCURACIES, HJSolution, hj
 from apnjax.optimal.markov_chain import StochasticSolution, stochastic
+from apnjax.optimal.sampled_data import StepPolicy, step_policy
 from apnjax.optimal.zermelo import ExactSolution, exact
 
 __all__ = [
@@ -20,11 +21,13 @@ __all__ = [
     "ExactSolution",
     "HJSolution",
     "OptimalityGap",
+    "StepPolicy",
     "StochasticSolution",
     "cell_policy",
     "certified",
     "exact",
     "hj",
     "optimality_gap",
+    "step_policy",
     "stochastic",
 ]
