@@ -102,8 +102,9 @@ def default_spacing(params: EnvParams) -> float:
 
 def _node_axes(params: EnvParams, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     x0, x1, y0, y1 = params.domain
-    nx = max(2, math.ceil((x1 - x0) / spacing - 1e-9) + 1)
-    ny = max(2, math.ceil((y1 - y0) / spacing - 1e-9) + 1)
+    # The tolerance keeps a spacing given in float32 (0.025 as 0.0249999994) at its count.
+    nx = max(2, math.ceil((x1 - x0) / spacing - 1e-4) + 1)
+    ny = max(2, math.ceil((y1 - y0) / spacing - 1e-4) + 1)
     return np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
 
 
