@@ -108,8 +108,7 @@ def cell_policy(params: EnvParams, refinement: int = 16, *, spacing: float | Non
         return exact(params.field, point, params.target, v0=params.v0, radius=aim_radius,
                      samples=2)
 
-    step = jax.jit(lambda state, action: environment.step(jax.random.key(0), state, action,
-                                                          params))
+    step = _stepper(params)
     _, state = environment.reset(jax.random.key(0), params)
     table = np.full(params.n_cells, -1, dtype=np.int64)
     actions = []
@@ -132,6 +131,12 @@ def cell_policy(params: EnvParams, refinement: int = 16, *, spacing: float | Non
                                           v0=params.v0, radius=params.target_radius).time),
                       table=table, actions=np.asarray(actions, dtype=np.int32),
                       arrived=arrived)
+
+
+def _stepper(params: EnvParams):
+    """The environment's step as a jitted function of (state, action)."""
+    return jax.jit(lambda state, action: environment.step(jax.random.key(0), state, action,
+                                                          params))
 
 
 def _reflown_time(params: EnvParams, actions, refinement: int) -> float:
@@ -180,8 +185,7 @@ def _look_ahead_policy(params: EnvParams, refinement: int, spacing, optimum,
     costs_of = jax.jit(functools.partial(
         _look_ahead_costs, values=step_optimum.values, x=step_optimum.x, y=step_optimum.y,
         params=params))
-    step = jax.jit(lambda state, action: environment.step(jax.random.key(0), state, action,
-                                                          params))
+    step = _stepper(params)
     _, state = environment.reset(jax.random.key(0), params)
     table = np.full(params.n_cells, -1, dtype=np.int64)
     actions: list[int] = []
