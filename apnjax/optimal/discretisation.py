@@ -149,7 +149,7 @@ def _reflown_time(params: EnvParams, actions, refinement: int) -> float:
 
 def _look_ahead_costs(state, table, values, x, y, params: EnvParams):
     """Each heading's look-ahead time from ``state`` (inf where it is out)."""
-    to_go = sampled_data.feedback_values(values, x, y)
+    to_go = sampled_data.time_to_go(values, x, y)
     cell = environment.cell_index(state.position, params)
 
     def cost_of(action):

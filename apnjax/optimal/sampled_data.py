@@ -155,7 +155,7 @@ def _value_iteration(ends, times, arrived, dead, in_ball, x0, y0, spacing, toler
     def advance(carry):
         values, _, sweeps = carry
         new = sweep(values)
-        # Nodes no flight leaves from keep _NEVER; only the finite ones decide convergence.
+        # Nodes from which no flight arrives stay at _NEVER; the others decide convergence.
         moved = jnp.where(new < _NEVER, jnp.abs(new - values), 0.0)
         return new, jnp.max(moved), sweeps + 1
 
@@ -164,7 +164,7 @@ def _value_iteration(ends, times, arrived, dead, in_ball, x0, y0, spacing, toler
     return values, change, sweeps
 
 
-def feedback_values(values: np.ndarray, x: np.ndarray, y: np.ndarray):
+def time_to_go(values: np.ndarray, x: np.ndarray, y: np.ndarray):
     """A time-to-go map on nodes as a function: ``to_go(position)`` (bilinear, jittable;
     a large finite number where no flight arrives)."""
     table = jnp.asarray(np.where(np.isfinite(values), values, _NEVER), jnp.float32)
@@ -179,7 +179,7 @@ def feedback(values: np.ndarray, x: np.ndarray, y: np.ndarray, params: EnvParams
     Returns:
         ``policy(position) -> action`` (pure, jittable) for ``apnjax.env.fly_feedback``.
     """
-    to_go = feedback_values(values, x, y)
+    to_go = time_to_go(values, x, y)
 
     def policy(position):
         ends, times, arrived, dead = _every_heading(position, params)
@@ -244,7 +244,7 @@ def step_policy(params: EnvParams, spacing: float | None = None, refinement: int
         node_spacing, jnp.float32(tolerance), max_sweeps)
     values = np.asarray(values, dtype=np.float64)
     values[values >= _NEVER] = np.inf
-    claimed = float(feedback_values(values, x, y)(jnp.asarray(params.start, jnp.float32)))
+    claimed = float(time_to_go(values, x, y)(jnp.asarray(params.start, jnp.float32)))
 
     flight = _fly(values, x, y, params)
     fine_flight = _fly(values, x, y, environment.finer_substeps(params, refinement))
