@@ -10,7 +10,7 @@ position is then flown, in the environment and again with ``refinement`` times i
 substeps; the finer flight's time is what this policy truly achieves.
 
 Where the field is smooth on the step's scale the step costs little (linear-I at dt = 0.1:
-+0.14% over T*); in a rough field it can cost several per cent, and no policy that holds a
++0.12% over T*); in a rough field it can cost several per cent, and no policy that holds a
 heading per step, a cell policy included, does better than about ``claimed``.
 """
 
