@@ -101,3 +101,19 @@ def test_on_grf4_i_no_policy_that_holds_a_heading_per_step_beats_the_certified_o
     # Flown times: neither beats the certified optimum.
     assert policy.optimum <= policy.step_optimum.time <= 1.1 * policy.optimum
     assert policy.optimum <= policy.time <= 1.1 * policy.optimum
+
+
+def test_an_obstacle_on_the_straight_line_is_flown_around():
+    from apnjax import obstacles
+
+    still = dataclasses.replace(_uniform_flow_env((0.0, 0.0)), target=(5.0, 0.0))
+    wall = obstacles.box((2.0, -1.0), (2.4, 1.0))
+    params = dataclasses.replace(still, obstacles=(wall,))
+    policy = step_policy(params, spacing=0.1)
+    assert policy.arrived and np.isfinite(policy.time)
+    # The shortest way round: to the corner (2, 1), along the wall's top, on to the ball
+    # (5.22, where the straight line ignoring the wall takes 4.8).
+    around = math.hypot(2.0, 1.0) + 0.4 + math.hypot(2.6, 1.0) - 0.2
+    assert around * (1 - 1e-4) <= policy.time <= 1.05 * around
+    flight = env.replay(params, jnp.asarray(policy.actions), len(policy.actions))
+    assert not bool(flight.left_domain)
