@@ -10,7 +10,7 @@ import pytest
 
 import apnjax
 from apnjax import env, fields
-from apnjax.optimal import cell_policy, step_policy
+from apnjax.optimal import cell_policy, markov_chain, step_policy
 
 
 def _uniform_flow_env(u, dt=0.1):
@@ -51,6 +51,21 @@ def test_in_a_uniform_flow_the_flight_is_within_the_headings_error_and_never_fas
     assert optimum * (1 - 1e-5) <= policy.time <= 1.01 * optimum
     assert policy.values.shape == (len(policy.x), len(policy.y))
     assert np.all(policy.values[np.isfinite(policy.values)] >= 0)
+
+
+def test_value_iteration_from_below_and_from_above_meets_at_one_fixed_point():
+    # step_policy iterates from above, stochastic from 0: the same chain must give the same
+    # time-to-go wherever the target is reached (a leaving step costs exit_time either way).
+    params = _uniform_flow_env((0.4, 0.0), dt=0.2)
+    x, y = np.linspace(-1.0, 6.0, 29), np.linspace(-2.0, 4.0, 25)
+    solve = dict(exit_time=50.0, max_time=50.0, tolerance=1e-6, max_iterations=5000)
+    below = markov_chain.node_values(params, x, y, **solve)
+    above = markov_chain.node_values(params, x, y, from_above=True, **solve)
+    assert below.change <= 1e-6 and above.change <= 1e-6
+    reached = np.isfinite(below.values)
+    np.testing.assert_array_equal(reached, np.isfinite(above.values))
+    assert reached.mean() > 0.5
+    np.testing.assert_allclose(below.values[reached], above.values[reached], atol=1e-4)
 
 
 def test_cell_policy_looks_ahead_where_no_exact_optimum_exists():

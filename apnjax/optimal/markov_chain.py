@@ -50,7 +50,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.ndimage import map_coordinates
 
 from apnjax import _checks
 from apnjax.fields import Field
@@ -138,17 +137,21 @@ def _interpolate(values, coordinates, outside_value, exits: bool):
     """Bilinear values at grid-index ``coordinates`` (..., 2); beyond the grid: the edge's
     value (a wall) or ``outside_value`` (exits)."""
     nx, ny = values.shape
-    inside = ((coordinates[..., 0] >= 0) & (coordinates[..., 0] <= nx - 1)
-              & (coordinates[..., 1] >= 0) & (coordinates[..., 1] <= ny - 1))
-    clipped = jnp.stack([jnp.clip(coordinates[..., 0], 0, nx - 1),
-                         jnp.clip(coordinates[..., 1], 0, ny - 1)])
-    interpolated = map_coordinates(values, list(clipped), order=1)
+    fx, fy = coordinates[..., 0], coordinates[..., 1]
+    inside = (fx >= 0) & (fx <= nx - 1) & (fy >= 0) & (fy <= ny - 1)
+    fx, fy = jnp.clip(fx, 0, nx - 1), jnp.clip(fy, 0, ny - 1)
+    # A gather of the four corners (several times faster here than map_coordinates).
+    i = jnp.clip(jnp.floor(fx), 0, nx - 2).astype(jnp.int32)
+    j = jnp.clip(jnp.floor(fy), 0, ny - 2).astype(jnp.int32)
+    a, b = fx - i, fy - j
+    interpolated = ((1 - a) * (1 - b) * values[i, j] + a * (1 - b) * values[i + 1, j]
+                    + (1 - a) * b * values[i, j + 1] + a * b * values[i + 1, j + 1])
     return jnp.where(inside | (not exits), interpolated, outside_value)
 
 
 @functools.partial(jax.jit, static_argnames=("exits", "max_iterations"))
 def _value_iteration(steps: _Steps, in_ball, noise_offsets, noise_weights, dt, exit_time,
-                     max_time, tolerance, exits: bool, max_iterations: int):
+                     max_time, initial, tolerance, exits: bool, max_iterations: int):
     nx, ny = in_ball.shape
     grid_index = jnp.stack(jnp.meshgrid(jnp.arange(nx), jnp.arange(ny), indexing="ij"),
                            axis=-1).astype(jnp.float32)
@@ -160,27 +163,71 @@ def _value_iteration(steps: _Steps, in_ball, noise_offsets, noise_weights, dt, e
             if exits:
                 moved = jnp.where(step[2], exit_time, moved)
             after = jnp.where(jnp.isfinite(step[1]), step[1], moved)
+            if len(noise_offsets) == 1:  # no noise: the one point is the node itself
+                return after
             # The step's noise moves its start: E over the noise points of that (so that
             # whether a step enters the ball feels the noise).
             return sum(weight * _interpolate(after, grid_index + offset, exit_time, exits)
                        for offset, weight in zip(noise_offsets, noise_weights, strict=True))
 
-        values_by_heading = jax.lax.map(heading_value, tuple(steps))
-        best = jnp.minimum(jnp.min(values_by_heading, axis=0), max_time)
-        return jnp.where(in_ball, 0.0, best), jnp.argmin(values_by_heading, axis=0)
+        return jax.vmap(heading_value)(tuple(steps))
 
     def running(carry):
-        _, _, change, iteration = carry
+        _, change, iteration = carry
         return (change > tolerance) & (iteration < max_iterations)
 
     def body(carry):
-        values, _, _, iteration = carry
-        new_values, actions = sweep(values)
-        return new_values, actions, jnp.max(jnp.abs(new_values - values)), iteration + 1
+        values, _, iteration = carry
+        best = jnp.minimum(jnp.min(sweep(values), axis=0), max_time)
+        new_values = jnp.where(in_ball, 0.0, best)
+        return new_values, jnp.max(jnp.abs(new_values - values)), iteration + 1
 
-    start = (jnp.zeros((nx, ny)), jnp.zeros((nx, ny), jnp.int32), jnp.float32(jnp.inf),
-             jnp.int32(0))
-    return jax.lax.while_loop(running, body, start)
+    start = (jnp.full((nx, ny), initial, jnp.float32), jnp.float32(jnp.inf), jnp.int32(0))
+    values, change, iterations = jax.lax.while_loop(running, body, start)
+    # The policy: the best heading under the final values.
+    return values, jnp.argmin(sweep(values), axis=0), change, iterations
+
+
+class NodeValues(NamedTuple):
+    """Value iteration's result on a node grid (see ``node_values``)."""
+
+    values: np.ndarray  # (nx, ny) time-to-go, inf where it reached max_time
+    actions: np.ndarray  # (nx, ny) the best heading's index at every node
+    change: float  # the largest change of a value in the last sweep
+    iterations: int  # sweeps done
+
+
+def node_values(params, x: np.ndarray, y: np.ndarray, *, diffusion: float = 0.0,
+                exit_time: float | None, max_time: float, tolerance: float,
+                max_iterations: int, from_above: bool = False) -> NodeValues:
+    """The least (expected) time-to-go on the nodes x by y of the environment ``params``
+    whose heading is held for one step: its own deterministic step from every node and
+    heading (its integrator, substeps and obstacles), the step's noise (``diffusion``)
+    moving the step's start, and value iteration from 0 or, ``from_above``, from
+    ``max_time`` (where a stalled heading must not count as progress). Arguments as for
+    ``stochastic``; no checking here."""
+    spacing = np.array([x[1] - x[0], y[1] - y[0]])
+    nodes = np.stack(np.meshgrid(x, y, indexing="ij"), axis=-1)
+    f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+    steps = _deterministic_steps(params, f32(nodes), f32([x[0], y[0]]), f32(spacing))
+    in_ball = np.linalg.norm(nodes - np.asarray(params.target, float), axis=-1) \
+        <= params.target_radius
+    # Three-point Gauss-Hermite rule per axis for N(0, 2 D dt): 0 and +-sqrt(3) sigma with
+    # weights 2/3, 1/6, 1/6 (exact to the fifth moment); their product over both axes.
+    sigma = math.sqrt(2.0 * diffusion * params.dt)
+    rule = ((0.0, 2.0 / 3.0), (math.sqrt(3.0) * sigma, 1.0 / 6.0),
+            (-math.sqrt(3.0) * sigma, 1.0 / 6.0)) if diffusion > 0 else ((0.0, 1.0),)
+    noise_offsets = tuple(f32([dx / spacing[0], dy / spacing[1]]) for dx, _ in rule
+                          for dy, _ in rule)
+    noise_weights = tuple(wx * wy for _, wx in rule for _, wy in rule)
+    exits = exit_time is not None
+    values, actions, change, iterations = _value_iteration(
+        steps, jnp.asarray(in_ball), noise_offsets, noise_weights, f32(params.dt),
+        f32(exit_time if exits else 0.0), f32(max_time),
+        f32(max_time if from_above else 0.0), f32(tolerance), exits, int(max_iterations))
+    values = np.asarray(values, dtype=np.float64)
+    values[values >= max_time] = np.inf
+    return NodeValues(values, np.asarray(actions), float(change), int(iterations))
 
 
 def _bilinear(values: np.ndarray, x: np.ndarray, y: np.ndarray, point) -> float:
@@ -286,32 +333,18 @@ def stochastic(
                        target=tuple(float(v) for v in target),
                        target_radius=float(radius), dt=float(decision_interval), v0=speed,
                        n_headings=n_headings, resolution=(2, 2), max_steps=2)
-    f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
-    steps = _deterministic_steps(params, f32(nodes), f32(lower), f32(spacing))
+    solved = node_values(params, x, y, diffusion=diffusion, exit_time=exit_time,
+                         max_time=max_time, tolerance=tolerance,
+                         max_iterations=max_iterations)
     in_ball = np.linalg.norm(nodes - np.asarray(target, float), axis=-1) <= radius
-    # Three-point Gauss-Hermite rule per axis for N(0, 2 D dt): 0 and +-sqrt(3) sigma with
-    # weights 2/3, 1/6, 1/6 (exact to the fifth moment); their product over both axes.
-    sigma = math.sqrt(2.0 * diffusion * decision_interval)
-    rule = ((0.0, 2.0 / 3.0), (math.sqrt(3.0) * sigma, 1.0 / 6.0),
-            (-math.sqrt(3.0) * sigma, 1.0 / 6.0)) if diffusion > 0 else ((0.0, 1.0),)
-    noise_offsets = tuple(f32([dx / spacing[0], dy / spacing[1]]) for dx, _ in rule
-                          for dy, _ in rule)
-    noise_weights = tuple(wx * wy for _, wx in rule for _, wy in rule)
-    exits = exit_time is not None
-    values, actions, change, iterations = _value_iteration(
-        steps, jnp.asarray(in_ball), noise_offsets, noise_weights, f32(decision_interval),
-        f32(exit_time if exits else 0.0), f32(max_time), f32(tolerance), exits,
-        int(max_iterations))
-    values = np.asarray(values, dtype=np.float64)
-    values[values >= max_time] = np.inf
-    actions = np.asarray(actions)
+    actions = solved.actions
     headings = 2.0 * np.pi * np.arange(n_headings) / n_headings
     return StochasticSolution(
-        time=_bilinear(values, x, y, np.asarray(start, float)),
+        time=_bilinear(solved.values, x, y, np.asarray(start, float)),
         policy=np.where(in_ball, np.nan, headings[actions]),
-        actions=np.where(in_ball, -1, actions), arrival_times=values, x=x, y=y,
-        iterations=int(iterations), change=float(change),
-        converged=bool(float(change) <= tolerance), diffusion=diffusion, propulsion=speed,
+        actions=np.where(in_ball, -1, actions), arrival_times=solved.values, x=x, y=y,
+        iterations=solved.iterations, change=solved.change,
+        converged=solved.change <= tolerance, diffusion=diffusion, propulsion=speed,
     )
 
 

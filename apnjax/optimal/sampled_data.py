@@ -9,6 +9,10 @@ the domain or hits an obstacle. The feedback that picks the best heading at the 
 position is then flown, in the environment and again with ``refinement`` times its
 substeps; the finer flight's time is what this policy truly achieves.
 
+The value iteration is ``apnjax.optimal.stochastic``'s chain at no noise
+(``markov_chain.node_values``) run on the environment itself (its substeps and obstacles),
+from above and with a step that leaves the domain never counting.
+
 Where the field is smooth on the step's scale the step costs little (linear-I at dt = 0.1:
 +0.12% over T*); in a rough field it can cost several per cent, and no policy that holds a
 heading per step, a cell policy included, does better than about ``claimed``.
@@ -16,7 +20,6 @@ heading per step, a cell policy included, does better than about ``claimed``.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import NamedTuple
 
@@ -27,6 +30,7 @@ import numpy as np
 from apnjax import _checks
 from apnjax import env as environment
 from apnjax.env import EnvParams
+from apnjax.optimal import markov_chain
 
 # A node grid of at most this many nodes by default (grf4-I's 160,801 took 140 s on a 2-core
 # CPU at 60 headings and 13 substeps).
@@ -34,8 +38,6 @@ _DEFAULT_MAX_NODES = 250_000
 # A gridded field's default node grid is at most this many of its node spacings (grf4-II's
 # claim moved from +11.5% to +7.8% between 2.5 and 1.25).
 _FIELD_NODES_PER_SPACING = 1.25
-# Nodes flown in one compiled batch.
-_CHUNK = 4096
 # The value of a node from which no flight arrives (larger than any episode's time).
 _NEVER = 1e6
 
@@ -121,11 +123,6 @@ def _every_heading(position, params: EnvParams):
     return jax.vmap(lambda a: _one_step(position, a, params))(jnp.arange(params.n_headings))
 
 
-@jax.jit
-def _fly_nodes(nodes, params: EnvParams):
-    return jax.vmap(lambda r: _every_heading(r, params))(nodes)
-
-
 def _interpolate(values, x0, y0, spacing, position):
     """Bilinear interpolation of ``values`` (nx, ny) at ``position`` (..., 2)."""
     nx, ny = values.shape
@@ -135,33 +132,6 @@ def _interpolate(values, x0, y0, spacing, position):
     a, b = fx - i, fy - j
     return ((1 - a) * (1 - b) * values[i, j] + a * (1 - b) * values[i + 1, j]
             + (1 - a) * b * values[i, j + 1] + a * b * values[i + 1, j + 1])
-
-
-@functools.partial(jax.jit, static_argnames=("max_sweeps",))
-def _value_iteration(ends, times, arrived, dead, in_ball, x0, y0, spacing, tolerance,
-                     max_sweeps):
-    shape = in_ball.shape
-
-    def sweep(values):
-        after = _interpolate(values, x0, y0, spacing, ends)
-        q = times + jnp.where(arrived, 0.0, after)
-        q = jnp.where(dead, _NEVER, q)
-        return jnp.where(in_ball, 0.0, jnp.minimum(jnp.min(q, axis=-1), _NEVER))
-
-    def running(carry):
-        _, change, sweeps = carry
-        return (change > tolerance) & (sweeps < max_sweeps)
-
-    def advance(carry):
-        values, _, sweeps = carry
-        new = sweep(values)
-        # Nodes from which no flight arrives stay at _NEVER; the others decide convergence.
-        moved = jnp.where(new < _NEVER, jnp.abs(new - values), 0.0)
-        return new, jnp.max(moved), sweeps + 1
-
-    start = (jnp.full(shape, _NEVER, jnp.float32), jnp.float32(jnp.inf), jnp.int32(0))
-    values, change, sweeps = jax.lax.while_loop(running, advance, start)
-    return values, change, sweeps
 
 
 def time_to_go(values: np.ndarray, x: np.ndarray, y: np.ndarray):
@@ -226,24 +196,10 @@ def step_policy(params: EnvParams, spacing: float | None = None, refinement: int
     _checks.integer_at_least("max_sweeps", max_sweeps, 1)
 
     x, y = _node_axes(params, float(spacing))
-    grid_x, grid_y = np.meshgrid(x, y, indexing="ij")
-    nodes = np.stack([grid_x.ravel(), grid_y.ravel()], axis=-1).astype(np.float32)
-    padded = np.concatenate([nodes, np.repeat(nodes[-1:], -len(nodes) % _CHUNK, axis=0)])
-    pieces = [_fly_nodes(jnp.asarray(padded[i: i + _CHUNK]), params)
-              for i in range(0, len(padded), _CHUNK)]
-    ends, times, arrived, dead = (
-        jnp.concatenate([piece[k] for piece in pieces])[: len(nodes)].reshape(
-            *grid_x.shape, *pieces[0][k].shape[1:])
-        for k in range(4)
-    )
-    in_ball = jnp.asarray(np.hypot(grid_x - params.target[0], grid_y - params.target[1])
-                          <= params.target_radius)
-    node_spacing = jnp.asarray([x[1] - x[0], y[1] - y[0]], jnp.float32)
-    values, change, sweeps = _value_iteration(
-        ends, times, arrived, dead, in_ball, jnp.float32(x[0]), jnp.float32(y[0]),
-        node_spacing, jnp.float32(tolerance), max_sweeps)
-    values = np.asarray(values, dtype=np.float64)
-    values[values >= _NEVER] = np.inf
+    solved = markov_chain.node_values(params, x, y, exit_time=_NEVER, max_time=_NEVER,
+                                      tolerance=tolerance, max_iterations=max_sweeps,
+                                      from_above=True)
+    values = solved.values
     claimed = float(time_to_go(values, x, y)(jnp.asarray(params.start, jnp.float32)))
 
     flight = _fly(values, x, y, params)
@@ -254,7 +210,8 @@ def step_policy(params: EnvParams, spacing: float | None = None, refinement: int
         claimed=claimed if claimed < _NEVER else math.inf,
         arrived=bool(flight.arrived), env_time=float(flight.arrival_time),
         actions=np.asarray(flight.actions[:length], dtype=np.int32),
-        values=values, x=x, y=y, sweeps=int(sweeps), converged=bool(change <= tolerance),
+        values=values, x=x, y=y, sweeps=solved.iterations,
+        converged=solved.change <= tolerance,
     )
 
 
