@@ -118,22 +118,29 @@ class _Steps(NamedTuple):
     leaves: jax.Array  # whether the step leaves the domain
 
 
-def _deterministic_steps(params, nodes: jax.Array, lower, spacing) -> _Steps:
+def one_step(position, action, params):
+    """One deterministic environment step from ``position``: (where it ends, its duration,
+    whether it entered the ball, whether it left the domain or hit an obstacle)."""
     from apnjax import env as environment
 
+    state = environment.EnvState(position, jnp.int32(0), jnp.float32(0.0))
+    _, after, _, terminated, _, info = environment.step(jax.random.key(0), state, action,
+                                                         params)
+    arrived = info["arrived"]
+    return after.position, after.time, arrived, terminated & ~arrived
+
+
+def _deterministic_steps(params, nodes: jax.Array, lower, spacing) -> _Steps:
     def one(position, action):
-        state = environment.EnvState(position, jnp.int32(0), jnp.float32(0.0))
-        _, moved, _, terminated, _, info = environment.step(jax.random.key(0), state,
-                                                            action, params)
-        arrival = jnp.where(info["arrived"], info["arrival_time"], jnp.inf)
-        return (moved.position - lower) / spacing, arrival, terminated & ~info["arrived"]
+        end, duration, arrived, leaves = one_step(position, action, params)
+        return (end - lower) / spacing, jnp.where(arrived, duration, jnp.inf), leaves
 
     over_nodes = jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(1, None), out_axes=1)
     return _Steps(*jax.lax.map(lambda a: over_nodes(nodes, a),
                                jnp.arange(params.n_headings)))
 
 
-def _interpolate(values, coordinates, outside_value, exits: bool):
+def interpolate(values, coordinates, outside_value=0.0, exits: bool = False):
     """Bilinear values at grid-index ``coordinates`` (..., 2); beyond the grid: the edge's
     value (a wall) or ``outside_value`` (exits)."""
     nx, ny = values.shape
@@ -159,7 +166,7 @@ def _value_iteration(steps: _Steps, in_ball, noise_offsets, noise_weights, dt, e
     def sweep(values):
         def heading_value(step):
             # One step from every node: arrival inside it, an exit, or dt + T at its end.
-            moved = dt + _interpolate(values, step[0], exit_time, exits)
+            moved = dt + interpolate(values, step[0], exit_time, exits)
             if exits:
                 moved = jnp.where(step[2], exit_time, moved)
             after = jnp.where(jnp.isfinite(step[1]), step[1], moved)
@@ -167,7 +174,7 @@ def _value_iteration(steps: _Steps, in_ball, noise_offsets, noise_weights, dt, e
                 return after
             # The step's noise moves its start: E over the noise points of that (so that
             # whether a step enters the ball feels the noise).
-            return sum(weight * _interpolate(after, grid_index + offset, exit_time, exits)
+            return sum(weight * interpolate(after, grid_index + offset, exit_time, exits)
                        for offset, weight in zip(noise_offsets, noise_weights, strict=True))
 
         return jax.vmap(heading_value)(tuple(steps))

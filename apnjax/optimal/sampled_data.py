@@ -110,37 +110,18 @@ def _node_axes(params: EnvParams, spacing: float) -> tuple[np.ndarray, np.ndarra
     return np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
 
 
-def _one_step(position, action, params: EnvParams):
-    """One environment step from ``position``: where it ends, its time, how it ends."""
-    state = environment.EnvState(position=position, step=jnp.int32(0), time=jnp.float32(0.0))
-    _, after, _, terminated, _, info = environment.step(jax.random.key(0), state, action,
-                                                         params)
-    arrived = info["arrived"]
-    return after.position, after.time, arrived, terminated & ~arrived
-
-
 def _every_heading(position, params: EnvParams):
-    return jax.vmap(lambda a: _one_step(position, a, params))(jnp.arange(params.n_headings))
-
-
-def _interpolate(values, x0, y0, spacing, position):
-    """Bilinear interpolation of ``values`` (nx, ny) at ``position`` (..., 2)."""
-    nx, ny = values.shape
-    fx = jnp.clip((position[..., 0] - x0) / spacing[0], 0.0, nx - 1 - 1e-4)
-    fy = jnp.clip((position[..., 1] - y0) / spacing[1], 0.0, ny - 1 - 1e-4)
-    i, j = jnp.floor(fx).astype(jnp.int32), jnp.floor(fy).astype(jnp.int32)
-    a, b = fx - i, fy - j
-    return ((1 - a) * (1 - b) * values[i, j] + a * (1 - b) * values[i + 1, j]
-            + (1 - a) * b * values[i, j + 1] + a * b * values[i + 1, j + 1])
+    return jax.vmap(lambda a: markov_chain.one_step(position, a, params))(
+        jnp.arange(params.n_headings))
 
 
 def time_to_go(values: np.ndarray, x: np.ndarray, y: np.ndarray):
     """A time-to-go map on nodes as a function: ``to_go(position)`` (bilinear, jittable;
     a large finite number where no flight arrives)."""
     table = jnp.asarray(np.where(np.isfinite(values), values, _NEVER), jnp.float32)
-    x0, y0 = jnp.float32(x[0]), jnp.float32(y[0])
+    lower = jnp.asarray([x[0], y[0]], jnp.float32)
     spacing = jnp.asarray([x[1] - x[0], y[1] - y[0]], jnp.float32)
-    return lambda position: _interpolate(table, x0, y0, spacing, position)
+    return lambda position: markov_chain.interpolate(table, (position - lower) / spacing)
 
 
 def feedback(values: np.ndarray, x: np.ndarray, y: np.ndarray, params: EnvParams):
