@@ -202,6 +202,7 @@ class NodeValues(NamedTuple):
     actions: np.ndarray  # (nx, ny) the best heading's index at every node
     change: float  # the largest change of a value in the last sweep
     iterations: int  # sweeps done
+    in_ball: np.ndarray  # (nx, ny) whether each node lies in the target ball (value 0)
 
 
 def node_values(params, x: np.ndarray, y: np.ndarray, *, diffusion: float = 0.0,
@@ -234,7 +235,7 @@ def node_values(params, x: np.ndarray, y: np.ndarray, *, diffusion: float = 0.0,
         f32(max_time if from_above else 0.0), f32(tolerance), exits, int(max_iterations))
     values = np.asarray(values, dtype=np.float64)
     values[values >= max_time] = np.inf
-    return NodeValues(values, np.asarray(actions), float(change), int(iterations))
+    return NodeValues(values, np.asarray(actions), float(change), int(iterations), in_ball)
 
 
 def _bilinear(values: np.ndarray, x: np.ndarray, y: np.ndarray, point) -> float:
@@ -343,8 +344,7 @@ def stochastic(
     solved = node_values(params, x, y, diffusion=diffusion, exit_time=exit_time,
                          max_time=max_time, tolerance=tolerance,
                          max_iterations=max_iterations)
-    in_ball = np.linalg.norm(nodes - np.asarray(target, float), axis=-1) <= radius
-    actions = solved.actions
+    in_ball, actions = solved.in_ball, solved.actions
     headings = 2.0 * np.pi * np.arange(n_headings) / n_headings
     return StochasticSolution(
         time=_bilinear(solved.values, x, y, np.asarray(start, float)),
