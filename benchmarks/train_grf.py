@@ -17,6 +17,11 @@ simulation), episodes and live agent-steps per second, and seconds.
     python benchmarks/train_grf.py --presets taylor-green double-gyre --figure docs  # paths
     python benchmarks/train_grf.py --speed-only   # episodes/s with substeps=1 vs resolved
     python benchmarks/train_grf.py --exploration  # where random and held headings go
+    python benchmarks/train_grf.py --presets grf4-I --updates 4800 --anatomy docs
+        # why seeds fail: each seed's sampled success, where its greedy path ends, whether
+        # it is held at a point where v0 n + f = 0; all paths drawn over U and |f|
+    python benchmarks/train_grf.py --presets grf4-I --load run.apnjax --anatomy docs
+        # the same for a saved result, without training
 """
 
 from __future__ import annotations
@@ -188,6 +193,81 @@ def _draw(params, judged, best, stem: str, title: str) -> None:
     print(f"  figure: {figures.write_figure(figure, stem, formats=('png',))[0]}")
 
 
+def _held(params, path: np.ndarray, last_action: int, steps: int = 20) -> bool:
+    """Whether a greedy path ends at rest at a point where its held heading balances the
+    force (v0 n + f = 0 within 1e-2): a stable fixed point of the held heading."""
+    if len(path) <= steps or np.linalg.norm(path[-1] - path[-1 - steps]) > 1e-4:
+        return False
+    heading = float(env.heading_of(last_action, params))
+    force = np.asarray(params.field(jnp.asarray(path[-1], jnp.float32)))
+    return bool(np.hypot(*(params.v0 * np.array([np.cos(heading), np.sin(heading)]) + force))
+                < 1e-2)
+
+
+def _anatomy(result, params, judged, best, stem: str) -> None:
+    """Per seed: the re-flown time, the sampled success of its last 10 curve points, where
+    its greedy path ends and whether it is held there, the greedy heading's probability in
+    the cell it ends in; then every seed's path over the potential and over |f| / v0."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from apnjax import figures, plot
+    from apnjax.agents import cell_batch
+
+    times = np.asarray(judged.reflown_time, dtype=np.float64)
+    positions = np.asarray(judged.reflown.positions)
+    lengths = np.asarray(judged.reflown.length)
+    actions = np.asarray(judged.reflown.actions)
+    success = np.asarray(result.curves.success_rate)[:, -10:].mean(axis=1)
+    actor = cell_batch.networks_for(result.config).actor
+    print("| seed | re-flown T | gap | sampled success (last 10 points) | greedy path ends at | "
+          "held where v0 n + f = 0 | p(greedy heading) where it is held |")
+    print("|---|---|---|---|---|---|---|")
+    paths, held = [], []
+    for seed in range(len(times)):
+        path = positions[seed, : int(lengths[seed]) + 1]
+        seed_params = jax.tree.map(lambda leaf, s=seed: leaf[s], result.state.actor.params)
+        cell = env.cell_index(jnp.asarray(path[-1], jnp.float32), params)
+        probabilities = jax.nn.softmax(actor.apply(seed_params, cell[None]))[0]
+        seed_held = not np.isfinite(times[seed]) and _held(
+            params, path, int(actions[seed, int(lengths[seed]) - 1]))
+        paths.append(path)
+        held.append(seed_held)
+        gap = f"{100 * (times[seed] / best.time - 1):+.1f}%" if np.isfinite(times[seed]) else "-"
+        print(f"| {seed} | {times[seed]:.3f} | {gap} | {success[seed]:.1%} | "
+              f"({path[-1][0]:.2f}, {path[-1][1]:.2f}) | {'yes' if seed_held else 'no'} | "
+              f"{'-' if np.isfinite(times[seed]) else f'{float(probabilities.max()):.2f}'} |")
+    figure, axes = plt.subplots(1, 2, figsize=(11, 5))
+    for ax, quantity in zip(axes, ("potential", "speed"), strict=True):
+        x, y, values = plot.field_background(params.field, params.domain, quantity=quantity,
+                                             n=300)
+        image = ax.imshow(values, origin="lower", extent=params.domain,
+                          cmap="viridis" if quantity == "potential" else "magma",
+                          vmax=None if quantity == "potential" else 2.0)
+        figure.colorbar(image, ax=ax, shrink=0.8,
+                        label="U" if quantity == "potential" else "|f| / v0")
+        if quantity == "speed":
+            ax.contour(x, y, values, levels=[1.0], colors="white", linewidths=0.5)
+        for seed, path in enumerate(paths):
+            arrived = np.isfinite(times[seed])
+            ax.plot(path[:, 0], path[:, 1], color="tab:cyan" if arrived else "tab:red", lw=0.9)
+            if held[seed]:
+                ax.plot(*path[-1], "x", color="red", ms=7)
+        ax.plot(best.path[:, 0], best.path[:, 1], "--", color="white", lw=1.4)
+        ax.add_patch(plt.Circle(tuple(np.asarray(params.target)),
+                                float(params.target_radius), color="white", fill=False))
+        ax.set(aspect="equal", xlabel="$x$", ylabel="$y$")
+    arrived = int(np.isfinite(times).sum())
+    axes[0].set_title(f"{len(times)} seeds: {arrived} arrive (cyan), {len(times) - arrived} "
+                      "do not (red); dashed: certified", fontsize=9)
+    axes[1].set_title("|f| / v0 (white: |f| = v0); x: a greedy path held at v0 n + f = 0",
+                      fontsize=9)
+    figure.tight_layout()
+    print(f"  figure: {figures.write_figure(figure, stem, formats=('png',), dpi=80)[0]}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["grf4-I", "grf4-II"])
@@ -209,6 +289,12 @@ def main() -> None:
     parser.add_argument("--figure", default=None,
                         help="draw the three fastest seeds' re-flown paths over the field into "
                              "this folder (PRESET[_SENSES].png)")
+    parser.add_argument("--anatomy", default=None,
+                        help="print each seed's outcome and why, and draw every seed's path "
+                             "over U and |f| into this folder (PRESET_anatomy.png)")
+    parser.add_argument("--load", default=None,
+                        help="judge this saved result (apnjax.save) instead of training; one "
+                             "preset")
     parser.add_argument("--unseen", type=int, default=0,
                         help="also fly every seed from this many random starts (steady "
                              "fields), judged by HJ's time-to-reach map")
@@ -238,10 +324,14 @@ def main() -> None:
         cfg = config.fast(params, n_updates=args.updates, curve_every=20,
                           exploring_starts=args.exploring_starts)
         started = time.perf_counter()
-        result = apnjax.train(cfg, seeds=args.seeds, progress=False)
-        seconds = time.perf_counter() - started
         senses = "" if observation == ("cell",) else "_" + "-".join(observation)
-        apnjax.save(result, f"train_grf_{name}{senses}.apnjax")
+        if args.load:
+            result = apnjax.load(args.load)
+        else:
+            result = apnjax.train(cfg, seeds=args.seeds, progress=False)
+            apnjax.save(result, f"train_grf_{name}{senses}.apnjax")
+        seconds = time.perf_counter() - started
+        seeds = int(np.asarray(result.curves.update).shape[0])
         judged = apnjax.evaluate(result, reference=(best.time, best.path))
         reflown = np.asarray(judged.reflown_time, dtype=np.float64)
         arrived = reflown[np.isfinite(reflown)]
@@ -250,13 +340,15 @@ def main() -> None:
         fastest = f"{100 * (arrived.min() / best.time - 1):+.1f}%" if arrived.size else "-"
         mark = "" if best.converged else " (not converged)"
         summary = summarize(result)
-        print(f"| {name} | {int(np.sum(np.asarray(judged.reached)))}/{args.seeds} / "
-              f"{arrived.size}/{args.seeds} | {median:.3f} | {best.time:.3f}{mark} | {gap} | "
+        print(f"| {name} | {int(np.sum(np.asarray(judged.reached)))}/{seeds} / "
+              f"{arrived.size}/{seeds} | {median:.3f} | {best.time:.3f}{mark} | {gap} | "
               f"{fastest} | {summary.episodes:,.0f} | {summary.steps_per_second:,.0f} | "
               f"{seconds:.0f} |")
         if args.figure:
             _draw(params, judged, best, f"{args.figure}/{name}{senses}",
                   f"{name}, {', '.join(observation)}")
+        if args.anatomy:
+            _anatomy(result, params, judged, best, f"{args.anatomy}/{name}_anatomy")
         if args.unseen:
             _unseen(result, params, args.unseen,
                     args.unseen_targets if args.target_box is not None else 1)
