@@ -87,3 +87,18 @@ def test_algorithms_gives_a2c_every_setting_it_shares_with_the_fast_recipe():
     for name in ("actor_lr", "critic_lr", "final_lr_fraction", "n_envs", "n_steps",
                  "gae_lambda", "max_grad_norm", "critic_hidden", "row_updates"):
         assert getattr(a2c, name) == getattr(fast.algorithm, name)
+
+
+def test_train_grf_anatomy_calls_a_path_held_only_where_its_heading_balances_the_force():
+    import apnjax
+
+    anatomy = _script("train_grf")
+    params = apnjax.preset("linear-II").env  # f = (x, 0): at x = 1, heading pi balances it
+    at_rest = np.tile([1.0, 2.0], (30, 1))
+    west = params.n_headings // 2
+    assert anatomy._held(params, at_rest, west)
+    assert not anatomy._held(params, at_rest, 0)  # heading east: v0 n + f = (2, 0)
+    assert not anatomy._held(params, np.tile([2.0, 2.0], (30, 1)), west)  # f = (2, 0) there
+    moving = at_rest + np.linspace(0.0, 0.1, 30)[:, None]
+    assert not anatomy._held(params, moving, west)
+    assert not anatomy._held(params, at_rest[:10], west)  # too short to tell
