@@ -299,6 +299,8 @@ def main() -> None:
                         help="also fly every seed from this many random starts (steady "
                              "fields), judged by HJ's time-to-reach map")
     args = parser.parse_args()
+    if args.load and len(args.presets) != 1:
+        parser.error("--load judges one saved result: name its one preset with --presets")
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs")
     if args.exploration:
         for name in args.presets:
@@ -319,14 +321,17 @@ def main() -> None:
                                      else tuple(args.start_box),
                                      target_box=None if args.target_box is None
                                      else tuple(args.target_box))
+        loaded = apnjax.load(args.load) if args.load else None
+        if loaded is not None:
+            params = loaded.config.env  # judged in the environment it was trained in
         best = optimal.certified(params.field, params.domain, params.start, params.target,
                                  radius=float(params.target_radius), obstacles=params.obstacles)
         cfg = config.fast(params, n_updates=args.updates, curve_every=20,
                           exploring_starts=args.exploring_starts)
         started = time.perf_counter()
         senses = "" if observation == ("cell",) else "_" + "-".join(observation)
-        if args.load:
-            result = apnjax.load(args.load)
+        if loaded is not None:
+            result = loaded
         else:
             result = apnjax.train(cfg, seeds=args.seeds, progress=False)
             apnjax.save(result, f"train_grf_{name}{senses}.apnjax")
