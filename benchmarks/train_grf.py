@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import apnjax
-from apnjax import config, env, optimal
+from apnjax import config, dynamics, env, optimal
 from apnjax.evaluation import summarize
 
 
@@ -199,7 +199,7 @@ def _held(params, path: np.ndarray, last_action: int, steps: int = 20) -> bool:
     if len(path) <= steps or np.linalg.norm(path[-1] - path[-1 - steps]) > 1e-4:
         return False
     heading = float(env.heading_of(last_action, params))
-    force = np.asarray(params.field(jnp.asarray(path[-1], jnp.float32)))
+    force = np.asarray(dynamics.drift(params.field, jnp.asarray(path[-1], jnp.float32)))
     return bool(np.hypot(*(params.v0 * np.array([np.cos(heading), np.sin(heading)]) + force))
                 < 1e-2)
 

@@ -33,7 +33,7 @@ from apnjax.env import EnvParams
 from apnjax.optimal import markov_chain
 
 # A node grid of at most this many nodes by default (grf4-I's 160,801 took 76-93 s on a 2-core
-# CPU at 60 headings and 13 substeps, 800 sweeps).
+# CPU at 60 headings and 13 substeps).
 _DEFAULT_MAX_NODES = 250_000
 # A gridded field's default node grid is at most this many of its node spacings (grf4-II's
 # claim moved from +11.5% to +7.8% between 2.5 and 1.25).
