@@ -40,6 +40,12 @@ class CellBatch(NamedTuple):
         entropy_weight: (U,) sum of the actor weights of the cell's samples.
         value_weight: (U,) sum of the critic weights w of the cell's samples.
         value_moment: (U,) sum of w x value target.
+        baseline_weight: (U, n_headings) sum over the samples of (cell, action) of the actor
+            weight, where the advantages still lack the baseline -V(cell) (Monte-Carlo
+            returns: A = Q - V is taken where the loss reads the cell's critic row, so the
+            critic's table is read once an update); None where they are complete. Then the
+            split of ``advantage_pos``/``advantage_neg`` is that of w x Q, not of w x A: only
+            their sum is meaningful (no ratio clip).
     """
 
     cells: Array
@@ -50,6 +56,7 @@ class CellBatch(NamedTuple):
     entropy_weight: Array
     value_weight: Array
     value_moment: Array
+    baseline_weight: Any = None
 
 
 class CellIndex(NamedTuple):
@@ -129,7 +136,7 @@ def cell_values(critic: networks.Critic, variables, index: CellIndex, cfg: Train
 
 def aggregate(index: CellIndex, actions: Array, valid: Array, actor_weight: Array,
               advantages: Array, value_weight: Array, targets: Array, old_log_prob,
-              n_headings: int) -> CellBatch:
+              n_headings: int, baseline_pending: bool = False) -> CellBatch:
     """Sums the ``valid`` samples' loss coefficients per (cell, action) and per cell.
 
     Args:
@@ -140,6 +147,8 @@ def aggregate(index: CellIndex, actions: Array, valid: Array, actor_weight: Arra
         value_weight, targets: each sample's value-loss weight and value target.
         old_log_prob: the rollout policy's log-probabilities (PPO), or None.
         n_headings: the number of actions.
+        baseline_pending: ``advantages`` are returns Q, whose baseline -V(cell) the loss
+            subtracts (``CellBatch.baseline_weight``).
 
     Returns:
         The ``CellBatch``.
@@ -169,6 +178,7 @@ def aggregate(index: CellIndex, actions: Array, valid: Array, actor_weight: Arra
         advantage_neg=per_pair(jnp.minimum(weighted, 0.0)),
         old_log_prob=old, entropy_weight=per_cell(actor_weight),
         value_weight=per_cell(value_weight), value_moment=per_cell(value_weight * targets),
+        baseline_weight=per_pair(actor_weight) if baseline_pending else None,
     )
 
 
@@ -178,9 +188,17 @@ def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
     restricted to the chunk's rows; the two losses share no parameters)."""
     cells = jnp.arange(data.cells.shape[0])
     log_probs = jax.nn.log_softmax(nets.actor.apply(actor_rows, cells))
+    values = nets.critic.apply(critic_rows, cells)
     clip = cfg.algorithm.ratio_clip
+    weighted_advantage = data.advantage_pos + data.advantage_neg
+    if data.baseline_weight is not None:
+        if clip is not None:
+            raise ValueError("a batch whose baseline is pending has no per-sample advantage "
+                             "signs: it cannot take a ratio clip")
+        # The critic as it stood before this update: its rows are not yet written.
+        weighted_advantage -= lax.stop_gradient(values)[:, None] * data.baseline_weight
     if clip is None:  # the plain policy gradient (both A2Cs)
-        surrogate = log_probs * (data.advantage_pos + data.advantage_neg)
+        surrogate = log_probs * weighted_advantage
     else:
         # Per sample min(r A, clip(r) A) = A min(r, 1 + eps) for A > 0, A max(r, 1 - eps)
         # for A < 0; r is shared by all samples of a (cell, action) pair.
@@ -190,24 +208,34 @@ def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
     entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
     entropy_bonus = cfg.algorithm.entropy_coef * jnp.sum(data.entropy_weight * entropy)
     actor_loss = -jnp.sum(surrogate) - entropy_bonus
-    values = nets.critic.apply(critic_rows, cells)
     # sum_j w_j (V - Q_j)^2 = W V^2 - 2 V sum_j w_j Q_j + a constant.
     critic_loss = jnp.sum(data.value_weight * values**2 - 2.0 * data.value_moment * values)
     return actor_loss + critic_loss
 
 
+def batch_chunk(batch: CellBatch, i: Array, cfg: TrainConfig) -> CellBatch:
+    """Chunk i of the batch's distinct cells (``row_chunk`` of them; ``n_unique`` dropped)."""
+    chunk = cfg.algorithm.row_chunk
+    return jax.tree.map(lambda x: _chunk_of(x, i, chunk), batch._replace(n_unique=None))
+
+
+def row_gradients(actor_rows, critic_rows, data: CellBatch, nets: Networks,
+                  cfg: TrainConfig) -> tuple:
+    """(actor gradient, critic gradient) of one chunk's loss, for variables whose tables
+    hold the chunk's rows (``data`` from ``batch_chunk``)."""
+    chunk = cfg.algorithm.row_chunk
+    on_rows = Networks(nets.actor.clone(n_cells=chunk), nets.critic.clone(n_cells=chunk))
+    return jax.grad(_chunk_loss, argnums=(0, 1))(actor_rows, critic_rows, data, on_rows, cfg)
+
+
 def chunk_gradients(actor_params, critic_params, batch: CellBatch, i: Array,
                     nets: Networks, cfg: TrainConfig):
     """(cells of chunk i, actor gradient, critic gradient); tables restricted to the chunk."""
-    chunk = cfg.algorithm.row_chunk
-    data = jax.tree.map(lambda x: _chunk_of(x, i, chunk), batch._replace(n_unique=None))
-    on_rows = Networks(nets.actor.clone(n_cells=chunk), nets.critic.clone(n_cells=chunk))
-    gradient = jax.grad(_chunk_loss, argnums=(0, 1))
-    actor_grad, critic_grad = gradient(
-        _gather(actor_params, data.cells, cfg.env.n_cells),
-        _gather(critic_params, data.cells, cfg.env.n_cells), data, on_rows, cfg,
-    )
-    return data.cells, actor_grad, critic_grad
+    data = batch_chunk(batch, i, cfg)
+    n_cells = cfg.env.n_cells
+    return (data.cells,
+            *row_gradients(_gather(actor_params, data.cells, n_cells),
+                           _gather(critic_params, data.cells, n_cells), data, nets, cfg))
 
 
 def cell_gradients(nets: Networks, actor_params, critic_params, batch: CellBatch,
@@ -239,6 +267,7 @@ def _add_rows(total, grad, cells: Array):
 
 
 __all__ = [
-    "CellBatch", "CellIndex", "Networks", "aggregate", "both", "cell_gradients", "cell_values",
-    "chunk_gradients", "index_cells", "loop_count", "networks_for", "over_chunks",
+    "CellBatch", "CellIndex", "Networks", "aggregate", "batch_chunk", "both", "cell_gradients",
+    "cell_values", "chunk_gradients", "index_cells", "loop_count", "networks_for", "over_chunks",
+    "row_gradients",
 ]

@@ -34,12 +34,15 @@ class EpisodicA2C(Hyperparameters):
         episode_slots: episodes simulated side by side; a slot whose episode ends starts
             the next of the K (1 <= episode_slots <= episodes_per_update). Fewer slots waste
             fewer steps on slots that wait for the longest episode; 2 was fastest on linear-I.
+        row_chunk: as ``Hyperparameters``'; 16 here, where a batch of K episodes visits a few
+            hundred cells (the fastest of 8-64 with the paper's critic, BENCHMARKS.md).
     """
 
     name = "episodic A2C"
 
     episodes_per_update: int = static(default=10)
     episode_slots: int = static(default=2)
+    row_chunk: int = static(default=16)
 
     def __post_init__(self):
         super().__post_init__()

@@ -29,10 +29,12 @@ from apnjax.agents import networks, row_adam
 from apnjax.agents.cell_batch import (
     CellBatch,
     Networks,
+    batch_chunk,
     both,
     cell_gradients,
     chunk_gradients,
     over_chunks,
+    row_gradients,
 )
 from apnjax.agents.row_adam import scale_by_row_adam
 from apnjax.agents.sample_batch import SampleBatch, sample_gradients
@@ -173,22 +175,43 @@ def _squared_norm(tree) -> Array:
     return sum(jnp.sum(x * x) for x in jax.tree.leaves(tree))
 
 
-def _write_rows(state: NetworkState, visited: Array, row_grads: Array, scale: Array,
-                learning_rate, cfg: TrainConfig) -> NetworkState:
+class HeldRows(NamedTuple):
+    """A chunk's table rows as the network holds them now, gathered once for both the
+    gradient and the Adam step (the row Adam's moments: deferred rows only)."""
+
+    rows: Array
+    mu: Any
+    nu: Any
+
+
+def _held_rows(state: NetworkState, cells: Array, learning_rate,
+               cfg: TrainConfig) -> HeldRows:
+    """The table rows of ``cells`` (padding: n_cells) as dense Adam holds them after the
+    steps taken (deferred rows: caught up, with their moments)."""
+    kernel = networks.table(state.params)
+    safe = jnp.minimum(cells, kernel.shape[0] - 1)
+    if cfg.algorithm.row_updates == "lazy":
+        return HeldRows(kernel[safe], None, None)
+    moments = state.table_moments
+    return HeldRows(*row_adam.caught_up(kernel[safe], moments.mu[safe], moments.nu[safe],
+                                        moments.last[safe], moments.future, state.step,
+                                        learning_rate))
+
+
+def _write_rows(state: NetworkState, visited: Array, held: HeldRows, row_grads: Array,
+                scale: Array, learning_rate, cfg: TrainConfig) -> NetworkState:
     """The row Adam's step on the table rows of the ``visited`` cells (at the network's step);
-    ``row_grads`` are their gradients, before the clip's ``scale``."""
+    ``held`` are those rows now (``_held_rows``), ``row_grads`` their gradients, before the
+    clip's ``scale``."""
     moments, step = state.table_moments, state.step
     rate = _schedule(learning_rate, cfg)(step)
     kernel = networks.table(state.params)
-    rows = jnp.minimum(visited, kernel.shape[0] - 1)
     if cfg.algorithm.row_updates == "lazy":
         updates, moments = scale_by_row_adam().update(row_grads * scale, moments, rows=visited,
                                                       count=step)
-        new_rows = kernel[rows] - rate * updates
+        new_rows = held.rows - rate * updates
     else:
-        caught = row_adam.caught_up(kernel[rows], moments.mu[rows], moments.nu[rows],
-                                    moments.last[rows], moments.future, step, learning_rate)
-        new_rows, mu, nu = row_adam.adam_step(*caught, row_grads * scale, step, rate)
+        new_rows, mu, nu = row_adam.adam_step(*held, row_grads * scale, step, rate)
         moments = moments._replace(
             mu=moments.mu.at[visited].set(mu, mode="drop"),
             nu=moments.nu.at[visited].set(nu, mode="drop"),
@@ -226,9 +249,16 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
     def gradients(states, i):
         return chunk_gradients(*current_pair(*states, cfg), batch, i, nets, cfg)
 
-    def apply_rows(states, visited, grads, scales):
-        return both(lambda s, g, scale, lr: _write_rows(s, visited, networks.table(g), scale,
-                                                        lr, cfg), states, grads, scales, rates)
+    def step_rows(states, i, scales):
+        # Each row is read once: the rows the gradient is taken at are the ones Adam moves.
+        data = batch_chunk(batch, i, cfg)
+        held = both(lambda s, lr: _held_rows(s, data.cells, lr, cfg), states, rates)
+        grads = row_gradients(*both(lambda s, h: networks.with_table(s.params, h.rows),
+                                    states, held), data, nets, cfg)
+        states = both(lambda s, h, g, scale, lr: _write_rows(s, data.cells, h, networks.table(g),
+                                                             scale, lr, cfg),
+                      states, held, grads, scales, rates)
+        return states, grads
 
     def add_shared(totals, grads):
         return both(lambda t, g: jax.tree.map(jnp.add, t, networks.without_table(g)), totals,
@@ -237,8 +267,8 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
     if cfg.algorithm.max_grad_norm is None:
         def body(i, carry):
             states, totals = carry
-            visited, *grads = gradients(states, i)
-            return apply_rows(states, visited, grads, (1.0, 1.0)), add_shared(totals, grads)
+            states, grads = step_rows(states, i, (1.0, 1.0))
+            return states, add_shared(totals, grads)
 
         states, shared = over_chunks(batch.n_unique, cfg, axes, body,
                                      ((actor, critic), shared_zeros))
@@ -257,8 +287,7 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
                       shared)
 
         def body(i, states):
-            visited, *grads = gradients(states, i)
-            return apply_rows(states, visited, grads, scales)
+            return step_rows(states, i, scales)[0]
 
         states = over_chunks(batch.n_unique, cfg, axes, body, (actor, critic))
 

@@ -175,7 +175,8 @@ def monte_carlo_batch(episodes: Episodes, critic: networks.Critic, critic_params
 
     Args:
         episodes: the K padded episodes.
-        critic, critic_params: the value network (evaluated on the distinct cells only).
+        critic, critic_params: the value network, read here only for a batch kept per
+            sample; a per-cell batch leaves the baseline V to the loss (``CellBatch``).
         cfg: the configuration.
         axes: vmap axis names shared by the seeds, or None.
 
@@ -185,22 +186,23 @@ def monte_carlo_batch(episodes: Episodes, critic: networks.Critic, critic_params
     n_episodes, max_steps = episodes.cells.shape
     live = jnp.arange(max_steps) < episodes.lengths[:, None]
     index = cell_batch.index_cells(episodes.cells, live, cfg)
-    values_of = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
     returns_to_go = returns.discounted_returns(episodes.rewards, live, cfg.algorithm.discount)
     actor_weight = jnp.full(live.shape, 1.0 / n_episodes)
     value_weight = jnp.broadcast_to(
         1.0 / (n_episodes * jnp.maximum(episodes.lengths, 1)[:, None]), live.shape
     )
     if sample_batch.per_sample(cfg.env):
+        values_of = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
         return sample_batch.SampleBatch(
             obs=episodes.cells.reshape(-1), actions=episodes.actions.reshape(-1),
             weight=jnp.where(live, actor_weight, 0.0).reshape(-1),
             advantages=jnp.where(live, returns_to_go - values_of, 0.0).reshape(-1),
             targets=returns_to_go.reshape(-1), old_log_prob=None,
             value_weight=jnp.where(live, value_weight, 0.0).reshape(-1))
-    return cell_batch.aggregate(index, episodes.actions, live, actor_weight,
-                           returns_to_go - values_of, value_weight, returns_to_go, None,
-                           cfg.env.n_headings)
+    # A = Q - V(s): the loss subtracts V where it reads the critic's rows for its update.
+    return cell_batch.aggregate(index, episodes.actions, live, actor_weight, returns_to_go,
+                                value_weight, returns_to_go, None, cfg.env.n_headings,
+                                baseline_pending=True)
 
 
 class UpdateStats(NamedTuple):
