@@ -3,11 +3,15 @@ step, and the optimiser step alone (dense Adam, deferred rows, lazy rows, lazy r
 256-unit critic).
 
 Chunks of updates run jitted and donated as in ``apnjax.train`` (20 seeds, linear-I, the
-paper's networks, early training). Prints ms per update and, for the optimiser step, the
-bytes XLA's cost analysis counts. A whole update's figure includes the settling of deferred
-rows at the end of the chunk (once per ``--updates``; ``train``'s chunks are longer).
+paper's networks). Prints ms per update, live agent-steps per update and per second, and, for
+the optimiser step, the bytes XLA's cost analysis counts. A whole update's figure includes the
+settling of deferred rows at the end of the chunk (once per ``--updates``; ``train``'s chunks
+are longer). By default the networks are fresh (early training: episodes of ~14 steps that
+leave the domain); ``--from RESULT`` starts every seed from a saved paper-mode result's state
+instead (its seeds repeated to ``--seeds``), e.g. a run that has learnt to arrive, whose
+episodes and visited cells are those of late training.
 
-    python benchmarks/paper_profile.py [--seeds 20] [--updates 20]
+    python benchmarks/paper_profile.py [--seeds 20] [--updates 20] [--from RESULT.apnjax]
 """
 
 from __future__ import annotations
@@ -21,42 +25,62 @@ import numpy as np
 from jax import lax
 
 import apnjax
-from apnjax import config, training
+from apnjax import config, storage, training
 from apnjax.agents import cell_batch, optimiser, rollouts
 
 _SEED = ("seed",)
 
 
-def _config(**changes):
+def _config(start=None, **changes):
+    if start is not None:
+        return config.replace(start.config, **changes)
     return config.paper(apnjax.preset("linear-I"), **changes)
 
 
-def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, **changes) -> float:
-    """ms per update of ``training._run_seeds`` (optionally with the optimiser step removed)."""
-    cfg = _config(**changes)
+def _runner(cfg, seeds: int, start=None):
+    """(mesh, runner): fresh seeds, or ``start``'s state with its seeds repeated."""
+    mesh, keys = training._seed_keys(seeds, 0, None)
+    if start is None:
+        return mesh, training._init_seeds(keys, cfg, mesh)
+    state = start.state
+    picks = np.arange(seeds) % state.update.shape[0]
+    tiled = jax.tree.map(lambda x: jax.numpy.asarray(np.asarray(x)[picks]),
+                         state._replace(key=None))
+    return mesh, tiled._replace(key=keys)
+
+
+def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, start=None,
+                 **changes) -> tuple[float, float]:
+    """(ms per update, live agent-steps per update) of ``training._run_seeds`` (optionally
+    with the optimiser step removed; the batch is then dead code, so what remains is the
+    rollout and the chunk's settling)."""
+    cfg = _config(start, **changes)
     original = optimiser.optimise
     if skip_optimiser:
         optimiser.optimise = lambda nets, actor, critic, batch, cfg, axes: (actor, critic)
     jax.clear_caches()  # the jitted chunk must be traced again with (or without) the step
     try:
-        mesh, keys = training._seed_keys(seeds, 0, None)
-        runner = training._init_seeds(keys, cfg, mesh)
-        runner, point, _ = training._run_seeds(runner, cfg, n_updates=updates, mesh=mesh)
+        mesh, runner = _runner(cfg, seeds, start)
+        # Two warm-up chunks: a state built on the host compiles once more than train's.
+        for _ in range(2):
+            runner, point, _ = training._run_seeds(runner, cfg, n_updates=updates, mesh=mesh)
         jax.block_until_ready(point)
+        live = np.asarray(runner.agent_steps).sum()
         started = time.perf_counter()
         runner, point, _ = training._run_seeds(runner, cfg, n_updates=updates, mesh=mesh)
         jax.block_until_ready(point)
-        return (time.perf_counter() - started) / updates * 1e3
+        seconds = time.perf_counter() - started
+        live = (np.asarray(runner.agent_steps).sum() - live) / updates
+        return seconds / updates * 1e3, float(live)
     finally:
         optimiser.optimise = original
         jax.clear_caches()
 
 
-def optimiser_step(seeds: int, updates: int, **changes) -> tuple[float, float]:
+def optimiser_step(seeds: int, updates: int, start=None, **changes) -> tuple[float, float]:
     """(ms per optimiser step, XLA bytes accessed per step) on one fixed batch."""
-    cfg = _config(**changes)
-    mesh, keys = training._seed_keys(seeds, 0, None)
-    runner = training._init_seeds(keys, cfg, mesh)
+    cfg = _config(start, **changes)
+    _, runner = _runner(cfg, seeds, start)
     nets = cell_batch.networks_for(cfg)
 
     def batch_of(r):
@@ -88,21 +112,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--updates", type=int, default=20)
+    parser.add_argument("--from", dest="start", default=None, metavar="RESULT",
+                        help="start from this saved paper-mode result (apnjax.storage.save)")
+    parser.add_argument("--row-chunks", type=int, nargs="+", default=[],
+                        help="also time the whole update (the recipe's rows) at these row_chunk")
     args = parser.parse_args()
-    print(f"linear-I, paper networks, {args.seeds} seeds, {jax.devices()}")
-    print("| what runs | ms / update | bytes / update |\n|---|---|---|")
-    print(f"| whole update, dense | {whole_update(args.seeds, args.updates):.0f} | |")
-    print(f"| whole update without the optimiser step | "
-          f"{whole_update(args.seeds, args.updates, skip_optimiser=True):.0f} | |")
-    for rows in ("deferred", "lazy"):
-        print(f"| whole update, {rows} rows | "
-              f"{whole_update(args.seeds, args.updates, row_updates=rows):.0f} | |")
-    for label, changes in (("dense", {}), ("deferred rows", dict(row_updates="deferred")),
-                           ("lazy rows", dict(row_updates="lazy")),
-                           ("lazy rows, 256-unit critic",
-                            dict(row_updates="lazy", critic_hidden=256))):
-        ms, moved = optimiser_step(args.seeds, args.updates, **changes)
-        print(f"| optimiser step alone, {label} | {ms:.0f} | {moved / 1e6:.0f} MB |")
+    start = None if args.start is None else storage.load(args.start)
+    where = "fresh networks" if start is None else f"from {args.start}"
+    print(f"paper networks, {args.seeds} seeds, {where}, {jax.devices()}")
+    print("| what runs | ms / update | live steps / update | live steps / s | bytes / update |")
+    print("|---|---|---|---|---|")
+
+    def row(label, ms, live=None, moved=None):
+        steps = ["", ""] if live is None else [f"{live:,.0f}", f"{live / ms * 1e3:,.0f}"]
+        print(" | ".join(["", label, f"{ms:.0f}", *steps,
+                          "" if moved is None else f"{moved / 1e6:.0f} MB", ""]).strip())
+
+    run = functools.partial(whole_update, args.seeds, args.updates, start=start)
+    # A saved state has its own optimiser's layout: from one, only its row updates run.
+    row_modes = ("dense", "deferred", "lazy") if start is None else (
+        start.config.algorithm.row_updates,)
+    row("whole update without the optimiser step", *run(skip_optimiser=True))
+    for rows in row_modes:
+        row(f"whole update, {rows} rows", *run(row_updates=rows))
+    for chunk in args.row_chunks:
+        row(f"whole update, row_chunk {chunk}", *run(row_chunk=chunk))
+    cases = [(f"{rows} rows", dict(row_updates=rows)) for rows in row_modes]
+    if start is None:
+        cases.append(("lazy rows, 256-unit critic", dict(row_updates="lazy", critic_hidden=256)))
+    for label, changes in cases:
+        ms, moved = optimiser_step(args.seeds, args.updates, start=start, **changes)
+        row(f"optimiser step alone, {label}", ms, moved=moved)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,8 @@ def test_paper_screen_imports_against_the_current_api():
 @pytest.mark.slow
 def test_paper_profile_times_an_update_and_its_optimiser_step():
     profile = _script("paper_profile")
-    assert profile.whole_update(seeds=1, updates=1, skip_optimiser=True) > 0
+    ms, live = profile.whole_update(seeds=1, updates=1, skip_optimiser=True)
+    assert ms > 0 and live > 0
     ms, moved = profile.optimiser_step(seeds=1, updates=1, row_updates="lazy", critic_hidden=8)
     assert ms > 0 and moved > 0
 
