@@ -139,6 +139,20 @@ def test_paper_loss_by_hand_ignores_steps_after_the_end():
     assert not np.any(networks.table(grads[1])[untouched])
 
 
+def test_a_monte_carlo_batch_refuses_a_ratio_clip():
+    # Its loss takes the baseline V from the rows it updates: no sample's advantage sign is
+    # known when the batch is summed per cell, and PPO's clip needs it.
+    cfg = _paper()
+    nets, actor_params, critic_params = _nets_and_params(cfg)
+    episodes = rollouts.Episodes(cells=jnp.array([[5, 6]]), actions=jnp.array([[1, 2]]),
+                                 rewards=jnp.array([[-1.0, 10.0]]), lengths=jnp.array([2]),
+                                 arrived=jnp.array([True]), iterations=jnp.int32(2))
+    batch = rollouts.monte_carlo_batch(episodes, nets.critic, critic_params, cfg)
+    assert batch.baseline_weight is not None
+    with pytest.raises(ValueError, match="ratio clip"):
+        cell_batch.cell_gradients(nets, actor_params, critic_params, batch, _fast())
+
+
 def _a2c(**changes):
     """The tiny fast configuration with synchronous A2C instead of PPO."""
     ppo = _fast(**changes).algorithm

@@ -186,15 +186,15 @@ def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
                 cfg: TrainConfig) -> Array:
     """Actor loss + critic loss of one chunk of distinct cells (the networks' variables are
     restricted to the chunk's rows; the two losses share no parameters)."""
+    clip = cfg.algorithm.ratio_clip
+    if data.baseline_weight is not None and clip is not None:
+        raise ValueError("a batch whose baseline is pending (Monte-Carlo returns) has no "
+                         "per-sample advantage signs: it cannot take a ratio clip")
     cells = jnp.arange(data.cells.shape[0])
     log_probs = jax.nn.log_softmax(nets.actor.apply(actor_rows, cells))
     values = nets.critic.apply(critic_rows, cells)
-    clip = cfg.algorithm.ratio_clip
     weighted_advantage = data.advantage_pos + data.advantage_neg
     if data.baseline_weight is not None:
-        if clip is not None:
-            raise ValueError("a batch whose baseline is pending has no per-sample advantage "
-                             "signs: it cannot take a ratio clip")
         # The critic as it stood before this update: its rows are not yet written.
         weighted_advantage -= lax.stop_gradient(values)[:, None] * data.baseline_weight
     if clip is None:  # the plain policy gradient (both A2Cs)
