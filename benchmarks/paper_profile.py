@@ -61,7 +61,8 @@ def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, start=N
     jax.clear_caches()  # the jitted chunk must be traced again with (or without) the step
     try:
         mesh, runner = _runner(cfg, seeds, start)
-        # Two warm-up chunks: a state built on the host compiles once more than train's.
+        # Two warm-up chunks: a state built on the host (--from) compiles once more than
+        # train's, whose first chunk gets _init_seeds' output.
         for _ in range(2):
             runner, point, _ = training._run_seeds(runner, cfg, n_updates=updates, mesh=mesh)
         jax.block_until_ready(point)
@@ -97,7 +98,9 @@ def optimiser_step(seeds: int, updates: int, start=None, **changes) -> tuple[flo
             return step(*states, batch), None
         return lax.scan(one, states, None, length=updates)[0]
 
-    states = steps((runner.actor, runner.critic), batch)
+    states = (runner.actor, runner.critic)
+    for _ in range(2):  # as in whole_update: a state built on the host compiles twice
+        states = steps(states, batch)
     jax.block_until_ready(states)
     started = time.perf_counter()
     states = steps(states, batch)

@@ -223,7 +223,7 @@ def _anatomy(result, params, judged, best, stem: str) -> None:
     success = np.asarray(result.curves.success_rate)[:, -10:].mean(axis=1)
     actor = cell_batch.networks_for(result.config).actor
     print("| seed | re-flown T | gap | sampled success (last 10 points) | greedy path ends at | "
-          "held where v0 n + f = 0 | p(greedy heading) where it is held |")
+          "held where v0 n + f = 0 | p(greedy heading) where a failing path ends |")
     print("|---|---|---|---|---|---|---|")
     paths, held = [], []
     for seed in range(len(times)):

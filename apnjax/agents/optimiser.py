@@ -32,7 +32,6 @@ from apnjax.agents.cell_batch import (
     batch_chunk,
     both,
     cell_gradients,
-    chunk_gradients,
     over_chunks,
     row_gradients,
 )
@@ -247,15 +246,17 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
                          for s in (actor, critic))
 
     def gradients(states, i):
-        return chunk_gradients(*current_pair(*states, cfg), batch, i, nets, cfg)
-
-    def step_rows(states, i, scales):
-        # Each row is read once: the rows the gradient is taken at are the ones Adam moves.
+        """(cells of chunk i, their rows as held now, both networks' gradients there)."""
         data = batch_chunk(batch, i, cfg)
         held = both(lambda s, lr: _held_rows(s, data.cells, lr, cfg), states, rates)
         grads = row_gradients(*both(lambda s, h: networks.with_table(s.params, h.rows),
                                     states, held), data, nets, cfg)
-        states = both(lambda s, h, g, scale, lr: _write_rows(s, data.cells, h, networks.table(g),
+        return data.cells, held, grads
+
+    def step_rows(states, i, scales):
+        # Each row is read once: the rows the gradient is taken at are the ones Adam moves.
+        cells, held, grads = gradients(states, i)
+        states = both(lambda s, h, g, scale, lr: _write_rows(s, cells, h, networks.table(g),
                                                              scale, lr, cfg),
                       states, held, grads, scales, rates)
         return states, grads
@@ -277,7 +278,7 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
         # The clip needs the global norm before any row moves: a first pass sums the norms.
         def measure(i, carry):
             totals, row_norms = carry
-            _, *grads = gradients((actor, critic), i)
+            _, _, grads = gradients((actor, critic), i)
             row_norms = both(lambda n, g: n + _squared_norm(networks.table(g)), row_norms, grads)
             return add_shared(totals, grads), row_norms
 
