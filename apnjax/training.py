@@ -474,7 +474,10 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=
 
     Example: ``sweep(cfg, k=[0.3, 0.6, 1.0])`` or ``sweep(cfg, actor_lr=[1e-4, 3e-4],
     critic_lr=[2e-4, 6e-4])`` (several swept settings are zipped: run i uses the i-th value
-    of each). Result i equals ``train`` with those values and the same ``seeds`` and ``key``.
+    of each). Result i equals ``train`` with those values and the same ``seeds`` and ``key``
+    up to floating-point rounding: the batched program may round differently, and in a long
+    run such differences can grow into another run of the same distribution (the paper
+    recipe on linear-I, 4 seeds: lanes agreeing for a thousand updates, then apart).
     Settings that change shapes (grid, dt, batch sizes) are static: loop over them in Python.
 
     Args:

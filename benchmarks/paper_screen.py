@@ -10,7 +10,12 @@ unit per cell) is run for a reduced number of updates, 4 seeds per choice, over
   discount) pair of one ``max_steps`` runs in one compiled ``apnjax.sweep``;
 * ``departures``: one faithful base choice plus, each named as one departure, exploring
   starts (0.5, 1.0), an entropy bonus and a 10x learning rate, and exploring starts 0.5
-  with the 10x learning rate together (one sweep).
+  with the 10x learning rate together (one sweep);
+* ``rates``: the preset's paper recipe as it stands (``config.paper(preset)``: deferred rows,
+  the preset's ``max_steps``, discount 0.99, a time-out charged like leaving) with both
+  learning rates scaled by each of ``--rate-factors`` and an entropy bonus of each of
+  ``--entropies`` (1 and 0: the paper's own; anything else a departure), all in one sweep;
+  each seed's final greedy path is also flown again at 16x the substeps.
 
 No reward shaping. For each choice it prints: the seeds whose final greedy path arrives,
 their median arrival time and its gap to the exact ball optimum T*, how many seeds' greedy
@@ -21,6 +26,8 @@ wall-clock (shared by every choice in it; compilation included).
     python benchmarks/paper_screen.py --stage faithful --presets linear-I --updates 1000
     python benchmarks/paper_screen.py --stage departures --presets linear-I \
         --base-max-steps 500 --base-discount 0.99 --base-timeout 1
+    python benchmarks/paper_screen.py --stage rates --presets linear-I --updates 1300 \
+        --curve-every 260 --rate-factors 30 100
 
 Cell tables use row Adam for speed (``--row-updates``: ``lazy`` by default, the screen's
 setting; ``deferred`` is dense Adam as PyTorch runs it, at the cost of the visited rows;
@@ -43,9 +50,12 @@ import apnjax
 from apnjax import config, optimal
 
 
+def _exact(env):
+    return optimal.exact(env.field, env.start, env.target, v0=env.v0, radius=env.target_radius)
+
+
 def _reference(env) -> float:
-    return float(optimal.exact(env.field, env.start, env.target, v0=env.v0,
-                               radius=env.target_radius).time)
+    return float(_exact(env).time)
 
 
 def _row(label: str, result, reference: float, seconds: float) -> dict:
@@ -137,6 +147,27 @@ def departures(preset, reference, args) -> list[dict]:
     return rows
 
 
+def rates(preset, reference, args) -> list[dict]:
+    choices = [(f, e) for e in args.entropies for f in args.rate_factors]
+    cfg = config.paper(preset, n_updates=args.updates, curve_every=args.curve_every)
+    results, seconds = _sweep(cfg, args.seeds, args.key,
+                              actor_lr=[1e-4 * f for f, _ in choices],
+                              critic_lr=[2e-4 * f for f, _ in choices],
+                              entropy_coef=[e for _, e in choices])
+    exact, rows = _exact(preset.env), []
+    for (factor, entropy), result in zip(choices, results, strict=True):
+        label = f"learning rates x{factor:g}" + (f", entropy bonus {entropy:g}" if entropy else "")
+        label += " (the paper's)" if factor == 1 and not entropy else " (departure)"
+        row = _row(label, result, reference, seconds)
+        flown = apnjax.evaluate(result, reference=exact)
+        row["reflown_gaps"] = [float(g) for g in np.asarray(flown.relative_time_gap)]
+        rows.append(row)
+    _print_rows(rows)
+    for row in rows:
+        print(f"{row['label']}: re-flown gaps {np.round(100 * np.array(row['reflown_gaps']), 2)}%")
+    return rows
+
+
 def _fmt(value, spec: str, none: str = "—") -> str:
     if value is None or (isinstance(value, float) and not np.isfinite(value)):
         return none
@@ -160,7 +191,8 @@ def _print_rows(rows: list[dict], header: bool = True) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["linear-I", "shear-II"])
-    parser.add_argument("--stage", choices=("faithful", "departures"), default="faithful")
+    parser.add_argument("--stage", choices=("faithful", "departures", "rates"),
+                        default="faithful")
     parser.add_argument("--seeds", type=int, default=4)
     parser.add_argument("--key", type=int, default=0)
     parser.add_argument("--updates", type=int, default=1000, help="updates of 10 episodes")
@@ -177,6 +209,10 @@ def main() -> None:
                         help="departures stage: the larger learning rates' factor")
     parser.add_argument("--faithful-lr-factor", type=float, default=1.0,
                         help="faithful stage: scale both learning rates (1: the paper's)")
+    parser.add_argument("--rate-factors", type=float, nargs="+", default=[1.0, 3.0, 10.0, 30.0],
+                        help="rates stage: factors of both learning rates")
+    parser.add_argument("--entropies", type=float, nargs="+", default=[0.0],
+                        help="rates stage: entropy bonuses")
     parser.add_argument("--row-updates", choices=("lazy", "deferred", "dense"), default="lazy")
     parser.add_argument("--json", default=None, help="also write the rows to this file")
     args = parser.parse_args()
@@ -190,7 +226,7 @@ def main() -> None:
         preset = apnjax.preset(name)
         reference = _reference(preset.env)
         print(f"\n### {name}: T* = {reference:.4f}, preset max_steps {preset.env.max_steps}\n")
-        run = faithful if args.stage == "faithful" else departures
+        run = dict(faithful=faithful, departures=departures, rates=rates)[args.stage]
         everything[name] = dict(reference=reference, rows=run(preset, reference, args))
     print(f"\ntotal {time.perf_counter() - started:.0f} s")
     if args.json:

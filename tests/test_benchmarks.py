@@ -61,6 +61,26 @@ def test_paper_screen_imports_against_the_current_api():
     assert callable(screen.main)
 
 
+def test_paper_screen_rates_stage_labels_departures_and_reflies_every_seed():
+    import argparse
+    import dataclasses
+
+    import apnjax
+
+    screen = _script("paper_screen")
+    linear = apnjax.preset("linear-I")
+    small = dataclasses.replace(linear, env=dataclasses.replace(
+        linear.env, domain=(-0.15, 0.65, -0.15, 0.65), target=(0.5, 0.5), resolution=(8, 8),
+        max_steps=12))
+    args = argparse.Namespace(rate_factors=[1.0, 30.0], entropies=[0.0], updates=4,
+                              curve_every=2, seeds=2, key=0)
+    rows = screen.rates(small, screen._reference(small.env), args)
+    assert [r["label"] for r in rows] == ["learning rates x1 (the paper's)",
+                                         "learning rates x30 (departure)"]
+    for row in rows:
+        assert len(row["reflown_gaps"]) == 2 and row["episodes"] == 40
+
+
 @pytest.mark.slow
 def test_paper_profile_times_an_update_and_its_optimiser_step():
     profile = _script("paper_profile")
