@@ -14,8 +14,9 @@ unit per cell) is run for a reduced number of updates, 4 seeds per choice, over
 * ``rates``: the preset's paper recipe as it stands (``config.paper(preset)``: deferred rows,
   the preset's ``max_steps``, discount 0.99, a time-out charged like leaving) with both
   learning rates scaled by each of ``--rate-factors`` and an entropy bonus of each of
-  ``--entropies`` (1 and 0: the paper's own; anything else a departure), all in one sweep;
-  each seed's final greedy path is also flown again at 16x the substeps.
+  ``--entropies`` (factor 1 with no entropy is the paper's own, anything else a departure),
+  all in one sweep; each seed's final greedy path is also flown again at 16x the substeps
+  (``--row-updates`` does not apply: the recipe's deferred rows are dense Adam).
 
 No reward shaping. For each choice it prints: the seeds whose final greedy path arrives,
 their median arrival time and its gap to the exact ball optimum T*, how many seeds' greedy
