@@ -115,13 +115,22 @@ def paper_networks(n_cells: int, n_headings: int):
     return actor, critic
 
 
-def paper_update(actor, critic, actor_opt, critic_opt, episodes) -> None:
+def returns_to_go(rewards: np.ndarray, discount: float) -> np.ndarray:
+    """The Monte-Carlo return from every step of one episode: G_t = r_t + discount G_(t+1)."""
+    returns = np.empty(len(rewards), np.float64)
+    running = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        running = rewards[t] + discount * running
+        returns[t] = running
+    return returns
+
+
+def paper_update(actor, critic, actor_opt, critic_opt, episodes, discount: float = 1.0) -> None:
     """One A2C update (SI Algorithm 1) from a list of (images, actions, rewards) episodes."""
     images = torch.from_numpy(np.concatenate([e[0] for e in episodes]))
     actions = torch.from_numpy(np.concatenate([e[1] for e in episodes]))
-    # Monte-Carlo return to go with discount 1: reversed cumulative sum per episode.
     returns = torch.from_numpy(
-        np.concatenate([np.cumsum(e[2][::-1])[::-1] for e in episodes]).astype(np.float32)
+        np.concatenate([returns_to_go(e[2], discount) for e in episodes]).astype(np.float32)
     )
     lengths = torch.tensor([len(e[1]) for e in episodes])
     values = critic(images).squeeze(-1)
@@ -135,6 +144,23 @@ def paper_update(actor, critic, actor_opt, critic_opt, episodes) -> None:
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
+
+
+def run_episode(gym_env, actor):
+    """One episode of the actor's sampled policy: (images, actions, rewards) arrays."""
+    image, _ = gym_env.reset()
+    images, actions, rewards = [], [], []
+    while True:
+        flat = image.reshape(-1)
+        with torch.no_grad():
+            logits = actor(torch.from_numpy(flat))
+        action = int(torch.distributions.Categorical(logits=logits).sample())
+        image, reward, terminated, truncated, _ = gym_env.step(action)
+        images.append(flat)
+        actions.append(action)
+        rewards.append(reward)
+        if terminated or truncated:
+            return np.stack(images), np.array(actions), np.array(rewards)
 
 
 def paper_torch_loop(name: str, steps: int, episodes_per_update: int, max_seconds: float,
@@ -152,23 +178,8 @@ def paper_torch_loop(name: str, steps: int, episodes_per_update: int, max_second
     critic_opt = torch.optim.Adam(critic.parameters(), lr=2e-4)
     gym_env.reset(seed=seed)
 
-    def run_episode():
-        image, _ = gym_env.reset()
-        images, actions, rewards = [], [], []
-        while True:
-            flat = image.reshape(-1)
-            with torch.no_grad():
-                logits = actor(torch.from_numpy(flat))
-            action = int(torch.distributions.Categorical(logits=logits).sample())
-            image, reward, terminated, truncated, _ = gym_env.step(action)
-            images.append(flat)
-            actions.append(action)
-            rewards.append(reward)
-            if terminated or truncated:
-                return np.stack(images), np.array(actions), np.array(rewards)
-
     def one_update():
-        episodes = [run_episode() for _ in range(episodes_per_update)]
+        episodes = [run_episode(gym_env, actor) for _ in range(episodes_per_update)]
         paper_update(actor, critic, actor_opt, critic_opt, episodes)
         return sum(len(e[1]) for e in episodes)
 

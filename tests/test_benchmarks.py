@@ -123,3 +123,30 @@ def test_train_grf_anatomy_calls_a_path_held_only_where_its_heading_balances_the
     moving = at_rest + np.linspace(0.0, 0.1, 30)[:, None]
     assert not anatomy._held(params, moving, west)
     assert not anatomy._held(params, at_rest[:10], west)  # too short to tell
+
+
+def test_peers_goal_judges_a_cell_table_by_the_environments_own_flight():
+    """The time-to-goal script flies a learner's argmax table as apnjax flies a cell policy,
+    and reads a peer's one-hot images in the Gymnasium adapter's cell order."""
+    import apnjax
+    from apnjax import optimal
+    from apnjax.gym import NavigationEnv
+
+    goal = _script("peers_goal")
+    env = apnjax.preset("linear-I").env
+    built = optimal.cell_policy(env)
+    flown = goal.greedy_flight(env)(np.maximum(built.table, 0))
+    assert np.isfinite(flown) and flown == pytest.approx(built.time, rel=1e-3)
+    images = goal.identity_images(env)
+    adapter = NavigationEnv(env, observation="image")
+    for cell in (0, 1, env.resolution[1], env.n_cells - 1):
+        np.testing.assert_array_equal(images[cell], adapter._observe(cell))
+
+
+def test_peers_goal_extrapolates_a_peer_from_its_seeds_and_bounds_the_unfinished():
+    goal = _script("peers_goal")
+    seeds = [dict(reached=True, seconds=100.0), dict(reached=True, seconds=300.0),
+             dict(reached=False, seconds=200.0)]
+    # Median of (100, 300, budget 600) is 300: twenty seeds one after another.
+    assert goal.extrapolated_seconds(seeds, budget=600.0, count=20) == 6000.0
+    assert goal.extrapolated_seconds(seeds[:2], budget=600.0, count=2) == 400.0
