@@ -51,6 +51,7 @@ import apnjax
 from apnjax import config as train_config
 from apnjax import env as core
 from apnjax import optimal
+from apnjax.evaluation import summarize
 from apnjax.training import train
 
 # The peers (torch, SB3, gymnasium) are imported where they run, so that the judging and
@@ -245,6 +246,10 @@ def apnjax_learner(cfg, reference: float, args) -> dict:
     steps = np.asarray(result.curves.agent_steps)  # (seeds, points), cumulative per seed
     goal = np.flatnonzero(within.mean(axis=0) >= args.fraction)
     hit = int(goal[0]) if goal.size else None
+    # The looser goal of issue 13's section 2 and ``evaluation.summarize``: >= 90% of the
+    # seeds arrive and their median is within tolerance.
+    median_goal = summarize(result, reference, fraction=args.fraction,
+                            tolerance=args.tolerance)
     first = [int(np.argmax(row)) if row.any() else None for row in within]
     return dict(
         kind="apnjax", seeds=args.apnjax_seeds, points=len(seconds),
@@ -252,6 +257,8 @@ def apnjax_learner(cfg, reference: float, args) -> dict:
         goal_seconds=None if hit is None else float(seconds[hit]),
         goal_update=None if hit is None else int(result.curves.update[0, hit]),
         goal_steps_per_seed=None if hit is None else float(steps[:, hit].mean()),
+        median_goal_seconds=median_goal.goal_seconds,
+        median_goal_update=median_goal.goal_update,
         seeds_within_at_end=int(within[:, -1].sum()),
         median_gap_at_end=float(np.median(times[:, -1]) / reference - 1),
         seconds=float(seconds[-1]), updates=int(result.curves.update[0, -1]),
@@ -279,15 +286,20 @@ def apnjax_config(name: str, preset):
 def _line(name: str, row: dict, args) -> str:
     tolerance = f"{100 * args.tolerance:g}%"
     if row["kind"] == "apnjax":
+        median = ("; the median within it (>= " f"{100 * args.fraction:g}% arriving) "
+                  + ("never" if row["median_goal_seconds"] is None else
+                     f"after {row['median_goal_seconds']:.0f} s (update "
+                     f"{row['median_goal_update']:,})"))
         if row["goal_seconds"] is None:
             return (f"{name}: {row['seeds']} seeds, goal not reached in {row['seconds']:.0f} s "
                     f"({row['updates']:,} updates, {row['steps_per_seed']:,.0f} agent-steps a "
                     f"seed); at the end {row['seeds_within_at_end']}/{row['seeds']} within "
-                    f"{tolerance}, median gap {100 * row['median_gap_at_end']:+.2f}%")
+                    f"{tolerance}, median gap {100 * row['median_gap_at_end']:+.2f}%{median}")
         return (f"{name}: {row['seeds']} seeds, {100 * args.fraction:g}% of them within "
                 f"{tolerance} after {row['goal_seconds']:.0f} s (update {row['goal_update']:,}, "
                 f"{row['goal_steps_per_seed']:,.0f} agent-steps a seed; compilation and the "
-                f"first {row['curve_every']} updates took {row['first_point_seconds']:.0f} s)")
+                f"first {row['curve_every']} updates took {row['first_point_seconds']:.0f} s)"
+                f"{median}")
     seeds = row["seeds"]
     reached = [seed for seed in seeds if seed["reached"]]
     text = (f"{name}: {len(reached)}/{len(seeds)} seeds within {tolerance} in "
