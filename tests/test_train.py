@@ -350,9 +350,11 @@ def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
             # Clipped, some gradients are as small as Adam's eps (1e-8), where the deferred
             # steps take eps at a row's first missed step: up to 0.2% of a step (lr 1e-2).
             _leaves_close(d.params, z.params, rtol=2e-5, atol=1e-7 if clip is None else 2e-5)
-            dense_mu = optax.tree_utils.tree_get(d.opt_state, "mu")
-            np.testing.assert_allclose(z.table_moments.mu, networks.table(dense_mu), rtol=1e-5,
-                                       atol=1e-9)
+            dense_mu = networks.table(optax.tree_utils.tree_get(d.opt_state, "mu"))
+            # float32 sums in another order: an entry near zero may differ by ~1e-8 (seen on
+            # one AMD EPYC), so the absolute tolerance is scaled to the table's entries.
+            np.testing.assert_allclose(z.table_moments.mu, dense_mu, rtol=1e-5,
+                                       atol=1e-6 * float(np.abs(dense_mu).max()))
     # Rows 6-8 were skipped for three steps: dense momentum moved them, and so did deferred.
     lazy_states = None
     for batch in batches[:4]:
