@@ -20,7 +20,9 @@ machine, in one process, learner after learner (each gets the CPU alone):
 Every learner trains on the same environment (``config.paper(preset).env``: the paper's
 reward, the time-out charged like leaving, which the fast recipe's learning does not need
 but does not mind) and is judged alike: its greedy policy of every cell is flown by
-``apnjax.env.rollout`` and the arrival time compared with ``optimal.exact``. The peers run
+``apnjax.env.rollout`` (the training environment's own flight, as apnjax's curves fly
+its greedy paths; not flown again at finer substeps) and the arrival time compared with
+``optimal.exact``. The peers run
 one seed at a time; each seed trains until its greedy path is within the tolerance or the
 learner's ``--budget`` seconds (all its seeds together) are spent, its greedy path judged
 every ``--eval-every`` seconds (the judging time is not counted). apnjax runs its seeds
@@ -30,8 +32,11 @@ at least 90% of the seeds are within the tolerance, and its clock includes compi
 A peer's time for 20 seeds is *extrapolated*: 20 x the median of its seeds' times, one seed
 at a time (its seeds that do not reach the goal count as the budget, a lower bound). Where
 no seed of a peer reaches the goal the script says so and prints, beside it, the
-agent-steps the same algorithm needed in apnjax divided by the peer's rate: what the peer
-would need at equal sample efficiency (an estimate, labelled as such).
+agent-steps its nearest apnjax learner needed divided by the peer's rate: what the peer
+would need at that learner's sample efficiency (an estimate, labelled as such). The nearest
+learner runs the same algorithm only for the PyTorch loop (``apnjax-paper``); SB3's A2C is
+set beside apnjax's PPO (``apnjax-fast``, and ``apnjax-fast-paper-nets`` for the paper's
+networks).
 
     pip install torch==2.13.0 'apnjax[peers]'
     python benchmarks/peers_goal.py [--budget 600] [--learners sb3-default torch-paper ...]
@@ -56,7 +61,11 @@ from apnjax.training import train
 
 # The peers (torch, SB3, gymnasium) are imported where they run, so that the judging and
 # apnjax's side import without them.
-ACTOR_HIDDEN = (250, 50)  # the paper's actor, as in peers.py
+
+
+def paper_actor(env_params) -> tuple[int, ...]:
+    """The hidden widths of the paper's actor, as the paper recipe builds it (250-50)."""
+    return train_config.paper(env_params).algorithm.actor_hidden
 
 LEARNERS = ("sb3-default", "sb3-paper", "torch-paper", "apnjax-paper", "apnjax-fast",
             "apnjax-fast-paper-nets")
@@ -167,7 +176,7 @@ def sb3_seed(env_params, judge: Judge, seed: int, n_envs: int, paper_networks: b
                         for _ in range(n_envs)])
     kwargs = {}
     if paper_networks:
-        kwargs["policy_kwargs"] = dict(net_arch=dict(pi=list(ACTOR_HIDDEN),
+        kwargs["policy_kwargs"] = dict(net_arch=dict(pi=list(paper_actor(env_params)),
                                                      vf=[env_params.n_cells]),
                                        activation_fn=torch.nn.ReLU)
     model = A2C("MlpPolicy", envs, seed=seed, device="cpu", **kwargs)
@@ -277,7 +286,7 @@ def apnjax_config(name: str, preset):
     env = train_config.paper(preset).env  # the environment every learner trains on
     if name == "apnjax-fast":
         return train_config.fast(env)
-    return train_config.fast(env, actor_hidden=ACTOR_HIDDEN, critic_hidden=None)
+    return train_config.fast(env, actor_hidden=paper_actor(env), critic_hidden=None)
 
 
 # ---------------------------------------------------------------- main
@@ -364,7 +373,8 @@ def main() -> None:
         rows[name] = row
         print(_line(name, row, args), flush=True)
 
-    # A peer that never reached the goal, at the sample efficiency of apnjax's same algorithm.
+    # A peer that never reached the goal, at the sample efficiency of its nearest apnjax
+    # learner (the same algorithm only for the PyTorch loop).
     same_algorithm = {"torch-paper": "apnjax-paper", "sb3-paper": "apnjax-fast-paper-nets",
                       "sb3-default": "apnjax-fast"}
     print()
