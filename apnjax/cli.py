@@ -126,7 +126,7 @@ def _train(args: argparse.Namespace) -> int:
     import json
 
     from apnjax import config, optimal, preset
-    from apnjax.evaluation import format_summary, summarize
+    from apnjax.evaluation import format_kept, format_summary, summarize
     from apnjax.storage import atomic_write
     from apnjax.training import resume, train
 
@@ -191,6 +191,8 @@ def _train(args: argparse.Namespace) -> int:
     if on_curve is not None:
         on_curve.close()
     print(format_summary(summarize(result, reference)))
+    if not env.stochastic:  # one noisy flight would choose a lucky policy
+        print(format_kept(summarize(result, reference, policy="best")))
     if reference is not None:
         steps = math.ceil(reference / env.dt)
         print(f"(a whole-step reward cannot tell arrivals within a step apart: its best is "

@@ -162,8 +162,11 @@ def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
                  for name in ("relative_time_gap", "mean_distance", "max_distance"))
 
 
+POLICIES = ("final", "best")
+
+
 def evaluate(result_or_params, config=None, reference=None, refinement: int = 16,
-             episodes: int = 1000) -> Evaluation:
+             episodes: int = 1000, policy: str = "final") -> Evaluation:
     """Rolls out the greedy policy of a training result or of actor parameters.
 
     Args:
@@ -180,18 +183,30 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
         episodes: in a stochastic environment (``translational_diffusion`` or
             ``rotational_diffusion`` given) the greedy policy also flies this many noisy
             episodes per seed: ``mean_arrival_time``, its error and ``arrival_fraction``.
+        policy: which policy of a ``TrainResult``: ``"final"`` (its ``params``) or
+            ``"best"`` (``best_params``: the curve point whose greedy path arrived soonest;
+            deterministic environments only, where that choice is exact).
 
     Returns:
         An ``Evaluation`` with the parameters' leading axes.
 
     Raises:
-        ValueError: bare parameters without a config.
+        ValueError: bare parameters without a config, an unknown ``policy``, or
+            ``policy="best"`` for bare parameters or a stochastic environment.
     """
+    _checks.one_of("policy", policy, POLICIES)
     if isinstance(result_or_params, TrainResult):
-        params = result_or_params.params
         cfg = result_or_params.config if config is None else as_config(config)
+        if policy == "best" and cfg.env.stochastic:
+            raise ValueError(
+                "policy='best' was chosen by one noisy greedy flight in a stochastic "
+                "environment, which favours a lucky draw: evaluate policy='final' there")
+        params = (result_or_params.best_params if policy == "best"
+                  else result_or_params.params)
     elif config is None:
         raise ValueError("evaluate needs config= when given bare parameters")
+    elif policy != "final":
+        raise ValueError("policy='best' needs a TrainResult (bare parameters are one policy)")
     else:
         params, cfg = result_or_params, as_config(config)
     batch_ndim = networks.batch_ndim(params)
@@ -315,8 +330,10 @@ class TrainingSummary(NamedTuple):
 
     Attributes:
         seeds: number of seeds.
-        reached: seeds whose final greedy path reaches the target.
-        median_time: median final greedy arrival time over all seeds (inf if half miss).
+        reached: seeds whose final greedy path (``policy="best"``: whose best one so far)
+            reaches the target.
+        median_time: median final (best) greedy arrival time over all seeds (inf if half
+            miss).
         reference_time: the optimum it is compared with (nan if none was given).
         median_gap: (median_time - reference_time) / reference_time (nan without one).
         goal_update: first curve point at which at least ``fraction`` of the seeds reach the
@@ -351,7 +368,7 @@ class TrainingSummary(NamedTuple):
 
 
 def summarize(result: TrainResult, reference_time: float | None = None, fraction: float = 0.9,
-              tolerance: float = 0.02) -> TrainingSummary:
+              tolerance: float = 0.02, policy: str = "final") -> TrainingSummary:
     """The headline figures of a run: how many seeds arrive, how fast, and when.
 
     Args:
@@ -359,12 +376,21 @@ def summarize(result: TrainResult, reference_time: float | None = None, fraction
         reference_time: the optimal travel time T* (e.g. ``apnjax.optimal.exact(...).time``).
         fraction: share of seeds that must reach the target for the goal.
         tolerance: largest relative gap of the median greedy time for the goal.
+        policy: ``"final"``: each curve point's greedy times as they were; ``"best"``: each
+            seed's best greedy time up to the point (what ``TrainResult.best_params`` holds
+            at that point), so the goal is when the kept policies meet it.
 
     Returns:
         A ``TrainingSummary``.
+
+    Raises:
+        ValueError: an unknown ``policy``.
     """
+    _checks.one_of("policy", policy, POLICIES)
     curves = jax.tree.map(np.asarray, result.curves)
     times = curves.greedy_time  # (seeds, points)
+    if policy == "best":
+        times = np.minimum.accumulate(times, axis=-1)
     seeds = times.shape[0]
     reference = np.nan if reference_time is None else float(reference_time)
     median = np.median(times, axis=0)
@@ -391,13 +417,22 @@ def summarize(result: TrainResult, reference_time: float | None = None, fraction
     )
 
 
+def _median_line(summary: TrainingSummary) -> str:
+    return f"{summary.median_time:.4f}" + ("" if np.isnan(summary.reference_time) else (
+        f" (optimum {summary.reference_time:.4f}, gap {100 * summary.median_gap:+.2f}%)"))
+
+
+def format_kept(summary: TrainingSummary) -> str:
+    """One line for a ``summarize(..., policy="best")``: the policies the run kept."""
+    return (f"best greedy policies kept (result.best_params): {summary.reached}/"
+            f"{summary.seeds} arrive, median {_median_line(summary)}")
+
+
 def format_summary(summary: TrainingSummary) -> str:
     """A few lines of text for a ``TrainingSummary``."""
     lines = [
         f"greedy paths reaching the target: {summary.reached}/{summary.seeds}",
-        f"median greedy arrival time: {summary.median_time:.4f}"
-        + ("" if np.isnan(summary.reference_time) else
-           f" (optimum {summary.reference_time:.4f}, gap {100 * summary.median_gap:+.2f}%)"),
+        f"median greedy arrival time: {_median_line(summary)}",
     ]
     goal = f"goal (>= {100 * summary.fraction:.0f}% of the seeds arrive"
     goal += ")" if np.isnan(summary.reference_time) else (

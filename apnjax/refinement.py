@@ -111,7 +111,7 @@ def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool
 
 def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | None = None,
            same_horizon: bool = True, cells: bool = True, key: int = 0, progress: bool = True,
-           devices=None, **changes) -> training.TrainResult:
+           devices=None, policy: str = "final", **changes) -> training.TrainResult:
     """Trains on ``refined_env(result.config.env, factor)`` starting from ``result``'s networks.
 
     Args:
@@ -125,6 +125,9 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
             e.g. after training fine cells at a coarse step.
         key: integer seed of the fine run's rollouts.
         progress, devices: as for ``apnjax.train``.
+        policy: which coarse actor the fine one starts from: ``"final"`` (``result.params``)
+            or ``"best"`` (``result.best_params``, the fastest greedy policy the coarse run
+            kept); the critic is the final one either way.
         **changes: fields of the fine run's config or algorithm (``config.replace``), applied
             last, e.g. ``actor_lr=1e-3``; a ``discount`` given here is taken as it is.
 
@@ -132,17 +135,19 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
         The fine ``TrainResult`` (its curves start at the fine run's first update).
 
     Raises:
-        ValueError: a paper-width critic, a bad ``factor`` / ``n_updates``, or a change of
-            ``env``, ``actor_hidden`` or ``critic_hidden``.
+        ValueError: a paper-width critic, a bad ``factor`` / ``n_updates`` / ``policy``, or
+            a change of ``env``, ``actor_hidden`` or ``critic_hidden``.
     """
     started = time.perf_counter()
+    _checks.one_of("policy", policy, ("final", "best"))
     cfg = _refined_config(result.config, factor, n_updates, same_horizon, cells, changes)
     parents = parent_cells(result.config.env, cfg.env)
     seeds = len(np.asarray(result.state.update))
     mesh, keys = training._seed_keys(seeds, key, devices)
     fresh = training._init_seeds(keys, cfg, mesh)
     actor, critic = (jax.vmap(lambda p: optimiser.network_state(p, cfg))(prolong(p, parents))
-                     for p in (result.state.actor.params, result.state.critic.params))
+                     for p in (result.best_params if policy == "best" else result.params,
+                               result.state.critic.params))
     # A fresh copy laid over the mesh: the chunks donate their input, and the shared weights
     # must not be taken from the coarse result.
     runner = sharding.distribute(fresh._replace(actor=actor, critic=critic), mesh)

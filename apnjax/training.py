@@ -47,6 +47,20 @@ from apnjax.config import TrainConfig, as_config, replace, sweepable
 Array = jax.Array
 
 
+class BestGreedy(NamedTuple):
+    """The policy of the curve point whose greedy path arrived soonest, so far.
+
+    Attributes:
+        params: the actor's variables at that point.
+        time: its greedy arrival time in the training environment (inf: none arrived yet).
+        update: updates done at that point (0: none arrived yet).
+    """
+
+    params: Any
+    time: Array
+    update: Array
+
+
 class RunnerState(NamedTuple):
     """Everything training carries; with a leading seed axis in a ``TrainResult``.
 
@@ -58,6 +72,8 @@ class RunnerState(NamedTuple):
         episodes: episodes completed.
         agent_steps: live environment steps taken by the learning policy.
         simulated_steps: environment steps computed (live or idle).
+        best: the ``BestGreedy`` policy of the curve points so far (None in a result saved
+            before it was kept; a resumed run then starts keeping it).
     """
 
     actor: optimiser.NetworkState
@@ -68,6 +84,7 @@ class RunnerState(NamedTuple):
     episodes: Array
     agent_steps: Array
     simulated_steps: Array
+    best: Any = None
 
 
 class Curves(NamedTuple):
@@ -122,6 +139,23 @@ class TrainResult(NamedTuple):
         return self.state.actor.params
 
     @property
+    def best_params(self):
+        """The actor's variables at the curve point whose greedy path arrived soonest (the
+        fastest policy the run found; leading seed axis).
+
+        A deterministic environment's greedy flight is the very figure it is chosen by, so
+        the choice is exact; in a noisy one a single flight chooses it, which favours a
+        lucky draw: evaluate ``params`` there.
+
+        Raises:
+            ValueError: a result saved before the best policy was kept.
+        """
+        if self.state.best is None:
+            raise ValueError("this result was saved before training kept its best greedy "
+                             "policy: only its final params exist")
+        return self.state.best.params
+
+    @property
     def reached(self) -> Array:
         """Whether each seed's greedy path reaches the target."""
         return self.greedy.arrived
@@ -140,9 +174,28 @@ def _init(key: Array, cfg: TrainConfig) -> RunnerState:
     key, actor_key, critic_key, pool_key = jax.random.split(key, 4)
     pool = cfg.algorithm.new_pool(pool_key, cfg)
     zero = jnp.int32(0)
-    return RunnerState(optimiser.init_network(nets.actor, actor_key, cfg),
-                       optimiser.init_network(nets.critic, critic_key, cfg), pool, key, zero,
-                       zero, zero, zero)
+    actor = optimiser.init_network(nets.actor, actor_key, cfg)
+    return RunnerState(actor, optimiser.init_network(nets.critic, critic_key, cfg), pool, key,
+                       zero, zero, zero, zero, _no_best(actor.params))
+
+
+def _no_best(params) -> BestGreedy:
+    return BestGreedy(params, jnp.float32(jnp.inf), jnp.int32(0))
+
+
+def _keep_best(best: BestGreedy | None, params, greedy: environment.Trajectory,
+               update: Array) -> BestGreedy:
+    """``best`` or, where the greedy path of ``params`` arrives sooner, that point."""
+    if best is None:
+        best = _no_best(params)
+    sooner = greedy.arrival_time < best.time
+
+    def pick(new, old):
+        return jnp.where(sooner, new, old)
+
+    return BestGreedy(jax.tree.map(pick, params, best.params), pick(greedy.arrival_time,
+                                                                    best.time),
+                      pick(update, best.update))
 
 
 def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
@@ -157,6 +210,7 @@ def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, U
     runner = RunnerState(
         actor, critic, pool, key, runner.update + 1, runner.episodes + stats.episodes,
         runner.agent_steps + stats.live_steps, runner.simulated_steps + stats.simulated_steps,
+        runner.best,
     )
     return runner, stats
 
@@ -175,6 +229,8 @@ def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):
     runner = runner._replace(actor=actor, critic=critic)
     total = jax.tree.map(jnp.sum, stats)
     greedy = _greedy(runner, cfg)
+    runner = runner._replace(best=_keep_best(runner.best, runner.actor.params, greedy,
+                                             runner.update))
     episodes = jnp.maximum(total.episodes, 1)
 
     def nan_if_none(x):
@@ -515,5 +571,5 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=
             for i, c in enumerate(configs)]
 
 
-__all__ = ["Curves", "RunnerState", "TrainResult", "UpdateStats", "make_train", "resume", "sweep",
-           "train"]
+__all__ = ["BestGreedy", "Curves", "RunnerState", "TrainResult", "UpdateStats", "make_train",
+           "resume", "sweep", "train"]

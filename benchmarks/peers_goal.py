@@ -27,7 +27,10 @@ one seed at a time; each seed trains until its greedy path is within the toleran
 learner's ``--budget`` seconds (all its seeds together) are spent, its greedy path judged
 every ``--eval-every`` seconds (the judging time is not counted). apnjax runs its seeds
 together (vmapped) and is judged at its curve points; its goal is the first point at which
-at least 90% of the seeds are within the tolerance, and its clock includes compilation.
+at least 90% of the seeds are within the tolerance, and its clock includes compilation. Also
+printed: when the policies each apnjax run keeps (``TrainResult.best_params``, a seed's
+fastest greedy policy so far) are within it for 90% of the seeds, which counts a seed from
+its first point within the tolerance on, as a peer's seed is counted.
 
 A peer's time for 20 seeds is *extrapolated*: 20 x the median of its seeds' times, one seed
 at a time (its seeds that do not reach the goal count as the budget, a lower bound). Where
@@ -260,6 +263,11 @@ def apnjax_learner(cfg, reference: float, args) -> dict:
     median_goal = summarize(result, reference, fraction=args.fraction,
                             tolerance=args.tolerance)
     first = [int(np.argmax(row)) if row.any() else None for row in within]
+    # The policies each run keeps (``TrainResult.best_params``): a seed counts from its first
+    # point within tolerance on, as a peer's seed stops at its first judgement within it.
+    kept = np.flatnonzero(np.logical_or.accumulate(within, axis=1).mean(axis=0)
+                          >= args.fraction)
+    kept_hit = int(kept[0]) if kept.size else None
     return dict(
         kind="apnjax", seeds=args.apnjax_seeds, points=len(seconds),
         first_point_seconds=float(seconds[0]), curve_every=cfg.curve_every,
@@ -268,6 +276,8 @@ def apnjax_learner(cfg, reference: float, args) -> dict:
         goal_steps_per_seed=None if hit is None else float(steps[:, hit].mean()),
         median_goal_seconds=median_goal.goal_seconds,
         median_goal_update=median_goal.goal_update,
+        kept_goal_seconds=None if kept_hit is None else float(seconds[kept_hit]),
+        kept_goal_update=None if kept_hit is None else int(result.curves.update[0, kept_hit]),
         seeds_within_at_end=int(within[:, -1].sum()),
         median_gap_at_end=float(np.median(times[:, -1]) / reference - 1),
         seconds=float(seconds[-1]), updates=int(result.curves.update[0, -1]),
@@ -299,6 +309,10 @@ def _line(name: str, row: dict, args) -> str:
                   + ("never" if row["median_goal_seconds"] is None else
                      f"after {row['median_goal_seconds']:.0f} s (update "
                      f"{row['median_goal_update']:,})"))
+        median += ("; the kept best policies of >= " f"{100 * args.fraction:g}% within it "
+                   + ("never" if row["kept_goal_seconds"] is None else
+                      f"after {row['kept_goal_seconds']:.0f} s (update "
+                      f"{row['kept_goal_update']:,})"))
         if row["goal_seconds"] is None:
             return (f"{name}: {row['seeds']} seeds, goal not reached in {row['seconds']:.0f} s "
                     f"({row['updates']:,} updates, {row['steps_per_seed']:,.0f} agent-steps a "

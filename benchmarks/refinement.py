@@ -3,7 +3,8 @@
 Trains a preset's environment at h = h_preset * coarsest from scratch (fast recipe), then
 refines it ``levels - 1`` times by a factor of 2 with ``apnjax.refine``; prints, for every
 level, the seeds whose greedy path (re-flown at 16x the substeps) reaches the ball, the
-median / best gap to the ball optimum of that level, the whole-step floor and the seconds.
+median / best gap to the ball optimum of that level, for the final policies and for the best
+ones each run kept (``TrainResult.best_params``), the whole-step floor and the seconds.
 
     python benchmarks/refinement.py --preset shear-II --coarsest 2 --levels 3
     python benchmarks/refinement.py --preset linear-I --coarsest 1 --levels 2 --per-time
@@ -34,17 +35,24 @@ def _level_env(name: str, coarsest: float, cell_factor: int, per_time: bool):
     return dataclasses.replace(env, charge_partial_step=per_time)
 
 
+def _gaps(result, optimum: float, policy: str) -> np.ndarray:
+    times = np.asarray(apnjax.evaluate(result, policy=policy).reflown_time, dtype=float)
+    return (times - optimum) / optimum
+
+
 def _row(result, seconds: float) -> str:
     env = result.config.env
     optimum = optimal_reference(env).time
-    evaluation = apnjax.evaluate(result)
-    times = np.asarray(evaluation.reflown_time, dtype=float)
-    gaps = (times[np.isfinite(times)] - optimum) / optimum
+    cells = []
+    for policy in ("final", "best"):
+        gaps = _gaps(result, optimum, policy)
+        arrived = gaps[np.isfinite(gaps)]
+        median = f"{100 * np.median(gaps):+.2f}%" if arrived.size > gaps.size / 2 else "-"
+        best = f"{100 * arrived.min():+.2f}%" if arrived.size else "-"
+        cells += [f"{arrived.size}/{gaps.size}", median, best]
     floor = whole_step_floor(optimum, env.dt)
-    median = f"{100 * np.median(gaps):+.2f}%" if gaps.size else "-"
-    best = f"{100 * gaps.min():+.2f}%" if gaps.size else "-"
     nx, ny = env.resolution
-    return (f"| h = {float(env.dt):g} | {nx} x {ny} | {gaps.size}/{times.size} | {median} | {best} "
+    return (f"| h = {float(env.dt):g} | {nx} x {ny} | {' | '.join(cells)} "
             f"| {100 * floor:+.2f}% | {seconds:.0f} |")
 
 
@@ -64,8 +72,9 @@ def main() -> None:
     print(f"{args.preset}, {args.seeds} seeds, {args.updates} updates a level, "
           f"{'per-time' if args.per_time else 'whole-step'} reward"
           f"{', cells first' if args.cells_first else ''}")
-    print("| level | cells | reaching | median gap | best seed | floor | s |")
-    print("|---|---|---|---|---|---|---|")
+    print("| level | cells | final: reaching | final: median gap | final: best seed "
+          "| kept: reaching | kept: median gap | kept: best seed | floor | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     started = time.perf_counter()
     cfg = config.fast(env, n_updates=args.updates, curve_every=math.gcd(args.updates, 20))
     result = apnjax.train(cfg, seeds=args.seeds,

@@ -1,6 +1,7 @@
 """Time to the optimum on linear-I (issue 6): wall-clock until the median greedy arrival time
-of 20 seeds is within 2% and within 1% of the ball optimum, with at least 90% of the seeds
-arriving, in fast mode (PPO).
+of 20 seeds is within 2%, 1% and 0.5% of the ball optimum, with at least 90% of the seeds
+arriving, in fast mode (PPO); for the final policies of each curve point and for the best
+policies kept by then (``TrainResult.best_params``).
 
     python benchmarks/time_to_optimum.py                    # 20 seeds, key 0, ~5 minutes
     python benchmarks/time_to_optimum.py --key 1 --json out.json
@@ -30,17 +31,20 @@ from apnjax.training import train
 
 RECIPE = dict(gae_lambda=1.0, n_updates=1600, final_lr_fraction=0.05)
 TIME_LIMIT = 420.0  # seconds: a bound on the timed run, not part of the recipe
-TOLERANCES = (0.02, 0.01)
+TOLERANCES = (0.02, 0.01, 0.005)
+# "final": each curve point's greedy paths; "best": the policies kept by then (each seed's
+# soonest greedy arrival so far, ``TrainResult.best_params``).
+POLICIES = ("final", "best")
 
 
-def _goal(result, reference: float, tolerance: float) -> dict:
-    summary = summarize(result, reference, tolerance=tolerance)
-    return dict(tolerance=tolerance, update=summary.goal_update,
+def _goal(result, reference: float, tolerance: float, policy: str) -> dict:
+    summary = summarize(result, reference, tolerance=tolerance, policy=policy)
+    return dict(tolerance=tolerance, policy=policy, update=summary.goal_update,
                 episodes_per_seed=summary.goal_episodes, seconds=summary.goal_seconds)
 
 
 def _goal_line(goal: dict) -> str:
-    label = f"within {100 * goal['tolerance']:g}%"
+    label = f"{goal['policy']} policies within {100 * goal['tolerance']:g}%"
     if goal["update"] is None:
         return f"{label}: not reached"
     return (f"{label}: update {goal['update']}, {goal['episodes_per_seed']:,.0f} episodes per "
@@ -76,13 +80,19 @@ def main() -> None:
 
     result = train(cfg, seeds=args.seeds, key=args.key, progress=True, time_limit=TIME_LIMIT)
     final = summarize(result, reference)
-    goals = [_goal(result, reference, tolerance) for tolerance in TOLERANCES]
+    best = summarize(result, reference, policy="best")
+    goals = [_goal(result, reference, tolerance, policy) for policy in POLICIES
+             for tolerance in TOLERANCES]
     times = np.asarray(result.arrival_time, np.float64)
+    best_times = np.asarray(result.state.best.time, np.float64)
     print(f"greedy paths reaching the target: {final.reached}/{final.seeds}")
     print(f"median greedy arrival time: {final.median_time:.4f} (gap "
           f"{100 * final.median_gap:+.2f}%; step-count floor of the paper reward "
           f"+{100 * floor_gap:.2f}%)")
     print("per seed: " + ", ".join(f"{t:.4f}" for t in np.sort(times)))
+    print(f"best policies kept: {best.reached}/{best.seeds} arrive, median "
+          f"{best.median_time:.4f} (gap {100 * best.median_gap:+.2f}%)")
+    print("per seed: " + ", ".join(f"{t:.4f}" for t in np.sort(best_times)))
     for goal in goals:
         print(_goal_line(goal))
     print(f"{final.updates} updates, {final.episodes:,.0f} episodes per seed, "
@@ -95,7 +105,10 @@ def main() -> None:
             charge_partial_step=True, reference_time=float(reference),
             floor_steps=floor_steps, floor_gap=floor_gap, warmup_seconds=warmup_seconds,
             reached=final.reached, median_time=final.median_time, median_gap=final.median_gap,
-            arrival_times=[float(t) for t in times], goals=goals, updates=final.updates,
+            arrival_times=[float(t) for t in times], best_reached=best.reached,
+            best_median_time=best.median_time, best_median_gap=best.median_gap,
+            best_arrival_times=[float(t) for t in best_times], goals=goals,
+            updates=final.updates,
             episodes_per_seed=final.episodes, seconds=final.seconds,
             steps_per_second=final.steps_per_second,
         )

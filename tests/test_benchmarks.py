@@ -150,3 +150,21 @@ def test_peers_goal_extrapolates_a_peer_from_its_seeds_and_bounds_the_unfinished
     # Median of (100, 300, budget 600) is 300: twenty seeds one after another.
     assert goal.extrapolated_seconds(seeds, budget=600.0, count=20) == 6000.0
     assert goal.extrapolated_seconds(seeds[:2], budget=600.0, count=2) == 400.0
+
+
+def test_best_policy_counts_a_seed_from_its_first_point_within_the_tolerance():
+    from apnjax import training
+
+    best_policy = _script("best_policy")
+    inf = np.inf
+    # Within 2% of 5.0 is <= 5.1; seed 1 is within at point 2 only, seed 2 from point 3 on.
+    times = np.array([[5.05, 5.2, 5.3], [5.3, 5.09, 5.2], [inf, 5.3, 5.1]])
+    per_seed = np.ones((3, 1))
+    curves = training.Curves(
+        update=per_seed * [20, 40, 60], episodes=per_seed * 0, agent_steps=per_seed * 0,
+        mean_return=per_seed * 0, mean_length=per_seed * 0, success_rate=per_seed * 0,
+        live_fraction=per_seed * 0, greedy_reached=np.isfinite(times), greedy_time=times)
+    result = training.TrainResult(None, None, curves, None, np.array([7.0, 9.0, 11.0]))
+    assert best_policy._all_within(result, 5.0, fraction=1.0) == dict(update=60, seconds=11.0)
+    assert best_policy._all_within(result, 5.0, fraction=0.6) == dict(update=40, seconds=9.0)
+    assert best_policy._all_within(result, 5.0, fraction=1.0, tolerance=0.01) is None

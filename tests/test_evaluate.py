@@ -1,11 +1,13 @@
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train import OPTIMAL_TIME, SMALL, _fast
+from test_train import OPTIMAL_TIME, SMALL, TINY, _fast
 
-from apnjax import evaluation, training
+from apnjax import config, evaluation, training
 from apnjax.agents import cell_batch, networks
 
 CFG = _fast()
@@ -96,6 +98,13 @@ def test_summarize_finds_the_first_point_that_meets_the_goal():
     assert strict.goal_update is None
     text = evaluation.format_summary(summary)
     assert "3/4" in text and "gap +1.92%" in text and "update 30" in text
+    # The kept policies: each seed's best time so far (seed 2 arrives at point 3 only, seed
+    # 3 keeps its 5.05 of point 2), median of 5.0, 5.02, 5.05, 5.05.
+    kept = evaluation.summarize(result, reference_time=4.94, fraction=1.0, policy="best")
+    assert kept.reached == 4 and kept.median_time == pytest.approx(5.035)
+    assert kept.goal_update == 30
+    assert evaluation.format_kept(kept).endswith("4/4 arrive, median 5.0350 (optimum 4.9400, "
+                                                 "gap +1.92%)")
 
 
 def test_the_gap_is_measured_on_the_reflown_path():
@@ -131,3 +140,16 @@ def test_refly_exposes_a_flight_that_does_not_resolve_its_field():
                            lambda key, obs: jnp.int32(7))
     again = evaluation.refly(resolved, apnjax.preset("grf4-I").env, refinement=4)
     assert np.linalg.norm(end(again) - end(resolved)) < 1e-3
+
+
+def test_the_best_policy_is_refused_where_one_noisy_flight_chose_it():
+    noisy = config.fast(dataclasses.replace(SMALL, translational_diffusion=0.01), **TINY)
+    result = training.TrainResult(noisy, None, None, None, np.zeros(0))
+    with pytest.raises(ValueError, match="lucky draw"):
+        evaluation.evaluate(result, policy="best")
+    with pytest.raises(ValueError, match="policy must be one of"):
+        evaluation.evaluate(result, policy="greedy")
+    with pytest.raises(ValueError, match="needs a TrainResult"):
+        evaluation.evaluate({"params": {}}, config=noisy, policy="best")
+    with pytest.raises(ValueError, match="policy must be one of"):
+        evaluation.summarize(result, policy="last")

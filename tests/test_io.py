@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_train import _fast, _host, _leaves_close, _leaves_equal
 
-from apnjax import fields, storage, training
+from apnjax import config, fields, storage, training
 
 
 @pytest.fixture(scope="module")
@@ -209,4 +209,14 @@ def test_a_format_2_file_loads_into_the_algorithm_of_its_mode(recipe, algorithm)
     # since XLA's CPU code (its vector width, hence its sums' order) follows the processor,
     # and the file was written on another one (1-ulp differences measured on an AMD EPYC).
     again = training.train(old.config, seeds=2, progress=False)
-    _leaves_close(_host((old.state, old.curves)), _host((again.state, again.curves)))
+    assert old.state.best is None  # saved before training kept its best greedy policy
+    _leaves_close(_host((old.state, old.curves)),
+                  _host((again.state._replace(best=None), again.curves)))
+    with pytest.raises(ValueError, match="saved before training kept its best"):
+        _ = old.best_params
+    # Resumed, it keeps the best greedy policy of the curve points from then on.
+    done = int(old.state.update[0])
+    more = config.replace(old.config, n_updates=done + 2 * old.config.curve_every)
+    longer = training.resume(old._replace(config=more), progress=False)
+    times = np.asarray(longer.curves.greedy_time)[:, -2:]
+    np.testing.assert_array_equal(np.asarray(longer.state.best.time), times.min(axis=1))

@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train import SMALL, _fast, _paper
+from test_train import SMALL, _fast, _leaves_close, _paper
 
 import apnjax
-from apnjax import env
+from apnjax import env, training
 from apnjax.agents import cell_batch
 from apnjax.refinement import parent_cells, prolong, refined_env, scaled_env
 from apnjax.training import TrainResult
@@ -58,6 +58,18 @@ def test_a_refined_run_starts_from_the_coarse_parameters():
         np.testing.assert_allclose(got, want, atol=1e-6)
     assert np.asarray(fine.curves.update)[0, -1] == 2
     jax.tree.map(np.asarray, (coarse.state.actor, coarse.state.critic))  # left intact
+    # policy="best" starts the fine actor from the kept best actor instead (here one made
+    # unlike the final actor), the critic still from the final critic.
+    kept = jax.tree.map(lambda x: x + 0.5, coarse.state.actor.params)
+    marked = frozen._replace(state=frozen.state._replace(
+        best=training.BestGreedy(kept, coarse.state.best.time, coarse.state.best.update)))
+    from_best = apnjax.refine(marked, factor=2, n_updates=2, progress=False, policy="best")
+    for got, want in zip(jax.tree.leaves(from_best.state.actor.params),
+                         jax.tree.leaves(prolong(kept, parents)), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-6)
+    _leaves_close(from_best.state.critic.params, fine.state.critic.params)
+    with pytest.raises(ValueError, match="policy must be one of"):
+        apnjax.refine(marked, factor=2, progress=False, policy="last")
 
 
 def test_refine_applies_changes_to_the_fine_run_after_its_own():

@@ -8,7 +8,7 @@ import numpy as np
 import optax
 import pytest
 
-from apnjax import agents, config, env, fields, preset, training
+from apnjax import agents, config, env, evaluation, fields, preset, training
 from apnjax.agents import cell_batch, networks, optimiser, returns, rollouts
 from apnjax.env import EnvParams
 
@@ -413,6 +413,17 @@ def test_small_flowless_box_learns_the_straight_path(mode):
     assert np.all(np.diff(np.asarray(curves.episodes), axis=1) > 0)
     live = np.asarray(curves.live_fraction)
     assert np.all((live > 0) & (live <= 1))
+    # The kept best policy is the curve point of the soonest greedy arrival (the first of
+    # equals), and its own greedy flight arrives at that time.
+    curve_times = np.asarray(curves.greedy_time)
+    best = result.state.best
+    np.testing.assert_array_equal(np.asarray(best.time), curve_times.min(axis=1))
+    first = np.argmin(curve_times, axis=1)
+    np.testing.assert_array_equal(np.asarray(best.update), np.asarray(curves.update)[0, first])
+    flown = evaluation.evaluate(result, policy="best")
+    np.testing.assert_allclose(np.asarray(flown.arrival_time), np.asarray(best.time), rtol=1e-6)
+    summary = evaluation.summarize(result, OPTIMAL_TIME, policy="best")
+    assert summary.median_time == pytest.approx(float(np.median(curve_times.min(axis=1))))
 
 
 # The tests below share one fast and one paper configuration and two seeds, so that most
@@ -625,6 +636,7 @@ def test_the_default_command_trains_and_prints_the_headline_figures(capsys, tmp_
     out = capsys.readouterr().out
     assert "greedy paths reaching the target:" in out and "optimum 4.9405" in out
     assert "live agent-steps/s" in out and "saved to" in out
+    assert "best greedy policies kept (result.best_params): " in out
     assert any(path.is_file() for path in tmp_path.rglob("*"))
 
 
