@@ -27,7 +27,7 @@ from apnjax.agents import cell_batch, networks
 from apnjax.config import TrainConfig, as_config
 from apnjax.env import Trajectory
 from apnjax.optimal.gap import optimality_gap
-from apnjax.training import TrainResult
+from apnjax.training import POLICIES, TrainResult
 
 Array = jax.Array
 
@@ -162,9 +162,6 @@ def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
                  for name in ("relative_time_gap", "mean_distance", "max_distance"))
 
 
-POLICIES = ("final", "best")
-
-
 def evaluate(result_or_params, config=None, reference=None, refinement: int = 16,
              episodes: int = 1000, policy: str = "final") -> Evaluation:
     """Rolls out the greedy policy of a training result or of actor parameters.
@@ -201,8 +198,7 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
             raise ValueError(
                 "policy='best' was chosen by one noisy greedy flight in a stochastic "
                 "environment, which favours a lucky draw: evaluate policy='final' there")
-        params = (result_or_params.best_params if policy == "best"
-                  else result_or_params.params)
+        params = result_or_params.policy_params(policy)
     elif config is None:
         raise ValueError("evaluate needs config= when given bare parameters")
     elif policy != "final":

@@ -139,15 +139,14 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
             a change of ``env``, ``actor_hidden`` or ``critic_hidden``.
     """
     started = time.perf_counter()
-    _checks.one_of("policy", policy, ("final", "best"))
+    _checks.one_of("policy", policy, training.POLICIES)
     cfg = _refined_config(result.config, factor, n_updates, same_horizon, cells, changes)
     parents = parent_cells(result.config.env, cfg.env)
     seeds = len(np.asarray(result.state.update))
     mesh, keys = training._seed_keys(seeds, key, devices)
     fresh = training._init_seeds(keys, cfg, mesh)
     actor, critic = (jax.vmap(lambda p: optimiser.network_state(p, cfg))(prolong(p, parents))
-                     for p in (result.best_params if policy == "best" else result.params,
-                               result.state.critic.params))
+                     for p in (result.policy_params(policy), result.state.critic.params))
     # A fresh copy laid over the mesh: the chunks donate their input, and the shared weights
     # must not be taken from the coarse result.
     runner = sharding.distribute(fresh._replace(actor=actor, critic=critic), mesh)

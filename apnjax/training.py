@@ -38,13 +38,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from apnjax import _checks, sharding, storage
 from apnjax import env as environment
-from apnjax import sharding, storage
 from apnjax.agents import cell_batch, networks, optimiser
 from apnjax.agents.rollouts import UpdateStats
 from apnjax.config import TrainConfig, as_config, replace, sweepable
 
 Array = jax.Array
+
+
+# Which policy of a run: its final actor, or the best one it kept (``BestGreedy``).
+POLICIES = ("final", "best")
 
 
 class BestGreedy(NamedTuple):
@@ -154,6 +158,17 @@ class TrainResult(NamedTuple):
             raise ValueError("this result was saved before training kept its best greedy "
                              "policy: only its final params exist")
         return self.state.best.params
+
+    def policy_params(self, policy: str = "final"):
+        """The actor's variables of ``policy``: ``"final"`` (``params``) or ``"best"``
+        (``best_params``).
+
+        Raises:
+            ValueError: another ``policy``, or ``"best"`` of a result saved before it was
+                kept.
+        """
+        _checks.one_of("policy", policy, POLICIES)
+        return self.best_params if policy == "best" else self.params
 
     @property
     def reached(self) -> Array:
@@ -571,5 +586,5 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=
             for i, c in enumerate(configs)]
 
 
-__all__ = ["BestGreedy", "Curves", "RunnerState", "TrainResult", "UpdateStats", "make_train",
-           "resume", "sweep", "train"]
+__all__ = ["POLICIES", "BestGreedy", "Curves", "RunnerState", "TrainResult", "UpdateStats",
+           "make_train", "resume", "sweep", "train"]

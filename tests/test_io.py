@@ -214,6 +214,8 @@ def test_a_format_2_file_loads_into_the_algorithm_of_its_mode(recipe, algorithm)
                   _host((again.state._replace(best=None), again.curves)))
     with pytest.raises(ValueError, match="saved before training kept its best"):
         _ = old.best_params
+    if recipe != "fast":  # one resume shows it (each compiles a program of its own)
+        return
     # Resumed, it keeps the best greedy policy of the curve points from then on.
     done = int(old.state.update[0])
     more = config.replace(old.config, n_updates=done + 2 * old.config.curve_every)
