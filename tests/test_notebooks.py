@@ -108,4 +108,7 @@ def test_discretisation_convergence_runs_every_level(tmp_path, monkeypatch):
     times = [float(t) for _, t, _ in levels]
     assert times[0] < times[1]
     assert re.search(r"^linear-I +whole-step: (p = |no fit)", text, flags=re.M)
+    # Beside the final policies, the best ones each run kept.
+    assert len(re.findall(r"\| kept: +\d+/2 median", text)) == 2
+    assert re.search(r"^linear-I +whole-step: kept policies (p = |no fit)", text, flags=re.M)
     assert _images(notebook) == 1
