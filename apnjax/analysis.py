@@ -43,12 +43,13 @@ def _cell_grid(values: jax.Array, env: EnvParams) -> np.ndarray:
 
 
 def policy_headings(result, seed: int) -> np.ndarray:
-    """The greedy heading (radians in [0, 2 pi)) of every cell for one seed, shape (nx, ny)."""
+    """The greedy heading (radians in [0, 2 pi)) of every cell for one seed, shape (nx, ny),
+    read by the run's ``config.greedy`` rule."""
     cfg = result.config
     actor = cell_batch.networks_for(cfg).actor
     outputs = actor.apply(_seed_params(result.state.actor.params, seed),
                           jnp.arange(cfg.env.n_cells))
-    greedy = policy_head.greedy(outputs, cfg.env)
+    greedy = policy_head.greedy(outputs, cfg.env, cfg.greedy)
     return _cell_grid(jnp.mod(environment.heading_of(greedy, cfg.env), 2.0 * jnp.pi), cfg.env)
 
 

@@ -31,6 +31,7 @@ from apnjax._pytree import pytree_dataclass, static
 from apnjax.agents.a2c import A2C
 from apnjax.agents.episodic_a2c import EpisodicA2C
 from apnjax.agents.hyperparameters import Hyperparameters, VectorisedHyperparameters
+from apnjax.agents.policy_head import GREEDY_RULES
 from apnjax.agents.ppo import PPO
 from apnjax.agents.sample_batch import per_sample
 from apnjax.env import EnvParams
@@ -56,12 +57,17 @@ class TrainConfig:
         n_updates: number of updates (rounds of collecting a batch and optimising on it).
         curve_every: updates between two points of the learning curves (and one greedy
             evaluation); must divide ``n_updates``. Also the granularity of progress reports.
+        greedy: how the deterministic policy (the curves' greedy paths, the policy a run
+            keeps, ``apnjax.evaluate``) reads a heading from each cell's policy, one of
+            ``GREEDY_RULES``: ``"mode"``, the most probable heading (the paper's), or
+            ``"mean"``, the heading nearest the policy's mean direction.
     """
 
     env: EnvParams
     algorithm: Hyperparameters = dataclasses.field(default_factory=EpisodicA2C)
     n_updates: int = static(default=26_000)
     curve_every: int = static(default=100)
+    greedy: str = static(default="mode")
 
     def __post_init__(self):
         if not isinstance(self.env, EnvParams):
@@ -72,6 +78,7 @@ class TrainConfig:
                             f"{type(self.algorithm).__name__}")
         for name in ("n_updates", "curve_every"):
             _checks.integer_at_least(name, getattr(self, name), 1)
+        _checks.one_of("greedy", self.greedy, GREEDY_RULES)
         if per_sample(self.env):
             what = ("continuous headings (env.n_headings=None)" if self.env.sees_cell else
                     f"env.observation={self.env.observation!r} (a sense vector)")
@@ -175,7 +182,12 @@ def fast(env, **changes) -> TrainConfig:
     slower basin of paths on the shear flows (BENCHMARKS.md, "The actor's width"). An
     environment that observes a sense vector or has continuous headings, whose batches are
     kept sample by sample, keeps the paper's actor (250-50) and dense Adam, as measured there;
-    a noisy environment keeps the 250-50 actor too (measured better under noise).
+    a noisy environment keeps the 250-50 actor too (measured better under noise). The greedy
+    policy reads each cell's heading nearest its policy's mean direction (``greedy="mean"``):
+    the policies the runs keep then lie within 2% on all four analytic presets by 200-540
+    updates, their worst median +1.44% against +1.64% by the most probable heading
+    (BENCHMARKS.md, "The greedy heading: mode or mean"); a noisy environment, not measured,
+    keeps the paper's most probable heading.
 
     Args:
         env: an ``EnvParams`` or a ``Preset``.
@@ -193,7 +205,8 @@ def fast(env, **changes) -> TrainConfig:
         # under noise with the 64-unit actor").
         actor_hidden=(250, 50) if by_sample or env.stochastic else FAST_CELL_ACTOR,
     )
-    cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=800, curve_every=20)
+    cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=800, curve_every=20,
+                      greedy="mode" if env.stochastic else "mean")
     return replace(cfg, **changes)
 
 
@@ -246,8 +259,8 @@ def replace(config: TrainConfig, **changes: Any) -> TrainConfig:
     """A copy of ``config`` with ``changes``, each given by its own name.
 
     A name may be a field of ``TrainConfig`` (``env``, ``algorithm``, ``n_updates``,
-    ``curve_every``), of its algorithm (``actor_lr``, ``discount``, ``n_envs``, ...), the
-    field strength ``k`` (``env.field.k``; automatic substeps are re-chosen for it) or one
+    ``curve_every``, ``greedy``), of its algorithm (``actor_lr``, ``discount``, ``n_envs``,
+    ...), the field strength ``k`` (``env.field.k``; automatic substeps are re-chosen for it) or one
     of the environment's reward leaves ``ENV_SWEEPABLE``.
 
     Raises:
@@ -280,5 +293,6 @@ def replace(config: TrainConfig, **changes: Any) -> TrainConfig:
     return dataclasses.replace(config, env=env, **changes)
 
 
-__all__ = ["ALGORITHMS", "ENV_SWEEPABLE", "FAST_CELL_ACTOR", "RECIPES", "TrainConfig",
-           "as_config", "fast", "paper", "recipe", "recipe_named", "replace", "sweepable"]
+__all__ = ["ALGORITHMS", "ENV_SWEEPABLE", "FAST_CELL_ACTOR", "GREEDY_RULES", "RECIPES",
+           "TrainConfig", "as_config", "fast", "paper", "recipe", "recipe_named", "replace",
+           "sweepable"]

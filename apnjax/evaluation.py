@@ -1,7 +1,8 @@
 """Greedy evaluation of trained policies: arrival, exact travel time, path, and how far the
 path is from a reference (optimal) one.
 
-The greedy policy takes the most probable heading in every cell. It is deterministic, so one
+The greedy policy takes the most probable heading in every cell (or, by ``TrainConfig.greedy``,
+the one nearest the policy's mean direction). It is deterministic, so one
 rollout in the environment (with its exact in-step arrival time) measures it; it lags the
 stochastic policy that was trained, which is why learning curves report it separately. The
 comparison with a reference is ``apnjax.optimal.optimality_gap``, applied to every seed.
@@ -15,6 +16,7 @@ about 1e-4; one that does not shows it here as re-flown paths that miss the targ
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -24,7 +26,7 @@ import numpy as np
 from apnjax import _checks
 from apnjax import env as environment
 from apnjax.agents import cell_batch, networks
-from apnjax.config import TrainConfig, as_config
+from apnjax.config import GREEDY_RULES, TrainConfig, as_config
 from apnjax.env import Trajectory
 from apnjax.optimal.gap import optimality_gap
 from apnjax.training import POLICIES, TrainResult
@@ -81,7 +83,7 @@ def _greedy(params, cfg: TrainConfig, batch_ndim: int) -> Trajectory:
     actor = cell_batch.networks_for(cfg).actor
 
     def one(variables):
-        return networks.greedy_rollout(actor, variables, cfg.env)
+        return networks.greedy_rollout(actor, variables, cfg.env, rule=cfg.greedy)
 
     for _ in range(batch_ndim):
         one = jax.vmap(one)
@@ -125,7 +127,7 @@ def noisy_greedy_flights(params, cfg: TrainConfig, batch_ndim: int, episodes: in
 
     def one(variables):
         def episode(key):
-            return networks.greedy_rollout(actor, variables, cfg.env, key)
+            return networks.greedy_rollout(actor, variables, cfg.env, key, rule=cfg.greedy)
 
         return jax.vmap(episode)(keys)
 
@@ -163,7 +165,8 @@ def _compare(trajectories: Trajectory, reference) -> tuple[np.ndarray, ...]:
 
 
 def evaluate(result_or_params, config=None, reference=None, refinement: int = 16,
-             episodes: int = 1000, policy: str = "final") -> Evaluation:
+             episodes: int = 1000, policy: str = "final",
+             greedy: str | None = None) -> Evaluation:
     """Rolls out the greedy policy of a training result or of actor parameters.
 
     Args:
@@ -183,15 +186,20 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
         policy: which policy of a ``TrainResult``: ``"final"`` (its ``params``) or
             ``"best"`` (``best_params``: the curve point whose greedy path arrived soonest;
             deterministic environments only, where that choice is exact).
+        greedy: how a heading is read from each cell's policy (``TrainConfig.greedy``:
+            ``"mode"`` or ``"mean"``); default: the config's. The policy a run kept was
+            chosen by the run's own rule.
 
     Returns:
         An ``Evaluation`` with the parameters' leading axes.
 
     Raises:
-        ValueError: bare parameters without a config, an unknown ``policy``, or
-            ``policy="best"`` for bare parameters or a stochastic environment.
+        ValueError: bare parameters without a config, an unknown ``policy`` or ``greedy``,
+            or ``policy="best"`` for bare parameters or a stochastic environment.
     """
     _checks.one_of("policy", policy, POLICIES)
+    if greedy is not None:
+        _checks.one_of("greedy", greedy, GREEDY_RULES)
     if isinstance(result_or_params, TrainResult):
         cfg = result_or_params.config if config is None else as_config(config)
         if policy == "best" and cfg.env.stochastic:
@@ -205,6 +213,8 @@ def evaluate(result_or_params, config=None, reference=None, refinement: int = 16
         raise ValueError("policy='best' needs a TrainResult (bare parameters are one policy)")
     else:
         params, cfg = result_or_params, as_config(config)
+    if greedy is not None:
+        cfg = dataclasses.replace(cfg, greedy=greedy)
     batch_ndim = networks.batch_ndim(params)
     trajectories = _greedy(params, cfg, batch_ndim=batch_ndim)
     reflown = refly(trajectories, cfg.env, refinement)
@@ -252,7 +262,8 @@ def _from_starts(params, starts, targets, cfg: TrainConfig, fine: environment.En
     actor = cell_batch.networks_for(cfg).actor
 
     def one(variables, start, target):
-        greedy = networks.greedy_rollout(actor, variables, cfg.env, start=start, target=target)
+        greedy = networks.greedy_rollout(actor, variables, cfg.env, start=start, target=target,
+                                         rule=cfg.greedy)
         again = environment.replay(fine, greedy.actions, greedy.length, start=start,
                                    target=target)
         return greedy.arrived, greedy.arrival_time, again.arrival_time

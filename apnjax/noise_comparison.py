@@ -3,7 +3,7 @@
 For one environment and one noise strength, ``compare_under_noise`` trains the fast recipe on
 the noisy environment and flies three policies in it with the same flights and the same count:
 
-* the learned one: every seed's greedy policy (the argmax heading of its cell);
+* the learned one: every seed's greedy policy (its cell's heading by ``config.greedy``);
 * the optimum under noise: ``optimal.stochastic``'s policy for that noise;
 * the plan without noise: the deterministic optimum's policy (``stochastic`` at D = 0 on the
   same grid), flown with the noise it ignored.

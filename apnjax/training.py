@@ -102,8 +102,8 @@ class Curves(NamedTuple):
         mean_length: their mean length in steps.
         success_rate: the fraction of them that reached the target.
         live_fraction: live / simulated environment steps in the interval.
-        greedy_reached: whether the greedy policy (the argmax heading, or the mean angle of
-            continuous headings) reaches the target at the point.
+        greedy_reached: whether the greedy policy (each cell's heading by ``config.greedy``,
+            or the mean angle of continuous headings) reaches the target at the point.
         greedy_time: its exact arrival time (inf if it does not arrive).
     """
 
@@ -231,7 +231,8 @@ def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, U
 
 
 def _greedy(runner: RunnerState, cfg: TrainConfig) -> environment.Trajectory:
-    return networks.greedy_rollout(cell_batch.networks_for(cfg).actor, runner.actor.params, cfg.env)
+    return networks.greedy_rollout(cell_batch.networks_for(cfg).actor, runner.actor.params,
+                                   cfg.env, rule=cfg.greedy)
 
 
 def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):

@@ -10,6 +10,7 @@ arrive with their median within 2% (``summarize(..., policy="best")``).
 
     python benchmarks/best_policy.py                          # the four presets, ~12 minutes
     python benchmarks/best_policy.py --presets shear-II --json out.json
+    python benchmarks/best_policy.py --greedy mode   # each cell's most probable heading
 
 Wall-clock depends on the machine and on what else runs on it.
 """
@@ -47,6 +48,11 @@ def judge(result, reference) -> dict:
     return figures
 
 
+def _greedy(args) -> dict:
+    """The ``greedy`` change asked for on the command line (none: the recipe's own)."""
+    return {"greedy": args.greedy} if args.greedy else {}
+
+
 def _goal(summary) -> dict | None:
     if summary.goal_update is None:
         return None
@@ -78,17 +84,21 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=list(PRESETS))
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--key", type=int, default=0)
+    parser.add_argument("--greedy", default=None, choices=config.GREEDY_RULES,
+                        help="how the greedy policy reads a cell's heading (TrainConfig.greedy;"
+                        " default: the recipe's)")
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args()
 
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs; "
-          f"config.fast, {args.seeds} seeds, key {args.key}, re-flown at 16x")
+          f"config.fast (greedy: {args.greedy or 'as the recipe'}), {args.seeds} seeds, "
+          f"key {args.key}, re-flown at 16x")
     print("| preset | final: arrive | final: median | kept: arrive | kept: median | kept: best "
           "| kept within 2% | 90% of the kept within 2% | kept median within 2% | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     for name in args.presets:
-        cfg = config.fast(apnjax.preset(name))
+        cfg = config.fast(apnjax.preset(name), **_greedy(args))
         reference = optimal_reference(cfg.env)
         started = time.perf_counter()
         result = apnjax.train(cfg, seeds=args.seeds, key=args.key, progress=False)
@@ -107,7 +117,7 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(dict(jax=jax.__version__, cpu_count=os.cpu_count(), seeds=args.seeds,
-                           key=args.key, rows=rows), handle, indent=2)
+                           key=args.key, greedy=cfg.greedy, rows=rows), handle, indent=2)
 
 
 if __name__ == "__main__":

@@ -294,9 +294,12 @@ def apnjax_config(name: str, preset):
         # Judged every 50 updates (the recipe's default is every 260).
         return train_config.paper(preset, curve_every=50)
     env = train_config.paper(preset).env  # the environment every learner trains on
+    # Judged as the peers are, by each cell's most probable heading (not the fast recipe's
+    # heading nearest the mean).
     if name == "apnjax-fast":
-        return train_config.fast(env)
-    return train_config.fast(env, actor_hidden=paper_actor(env), critic_hidden=None)
+        return train_config.fast(env, greedy="mode")
+    return train_config.fast(env, actor_hidden=paper_actor(env), critic_hidden=None,
+                             greedy="mode")
 
 
 # ---------------------------------------------------------------- main

@@ -8,6 +8,8 @@ ones each run kept (``TrainResult.best_params``), the whole-step floor and the s
 
     python benchmarks/refinement.py --preset shear-II --coarsest 2 --levels 3
     python benchmarks/refinement.py --preset linear-I --coarsest 1 --levels 2 --per-time
+    python benchmarks/refinement.py --coarsest 1 --levels 2 --from best \
+        --fine actor_lr=1e-3 critic_lr=1e-3 gae_lambda=1.0
 
 ``--cells-first`` starts instead with the finest cells at the coarsest step: the first level
 trains at h_preset * coarsest with cells ``2^(levels-1)`` times finer, and each refinement then
@@ -56,6 +58,14 @@ def _row(result, seconds: float) -> str:
             f"| {100 * floor:+.2f}% | {seconds:.0f} |")
 
 
+def _change(text: str) -> tuple[str, float | int]:
+    """``"name=value"`` -> (name, the value as an int where it is one, else a float)."""
+    name, _, value = text.partition("=")
+    if not value:
+        raise SystemExit(f"--fine takes NAME=VALUE, got {text!r}")
+    return name, int(value) if value.lstrip("-").isdigit() else float(value)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="shear-II")
@@ -65,24 +75,35 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--per-time", action="store_true", help="charge_partial_step=True")
     parser.add_argument("--cells-first", action="store_true")
+    parser.add_argument("--greedy", default=None, choices=config.GREEDY_RULES,
+                        help="how the greedy policy reads a cell's heading (TrainConfig.greedy;"
+                        " default: the recipe's)")
+    parser.add_argument("--from", dest="policy", default="final", choices=("final", "best"),
+                        help="the coarse actor each finer level starts from (refine's policy)")
+    parser.add_argument("--fine", nargs="*", default=[], metavar="NAME=VALUE",
+                        help="changes to every finer level's config, e.g. actor_lr=1e-3")
     args = parser.parse_args()
+    fine_changes = dict(_change(text) for text in args.fine)
 
     cell_factor = 2 ** (args.levels - 1) if args.cells_first else 1
     env = _level_env(args.preset, args.coarsest, cell_factor, args.per_time)
+    cfg = config.fast(env, n_updates=args.updates, curve_every=math.gcd(args.updates, 20),
+                      **({"greedy": args.greedy} if args.greedy else {}))
     print(f"{args.preset}, {args.seeds} seeds, {args.updates} updates a level, "
           f"{'per-time' if args.per_time else 'whole-step'} reward"
-          f"{', cells first' if args.cells_first else ''}")
+          f"{', cells first' if args.cells_first else ''}, greedy {cfg.greedy!r}, finer "
+          f"levels from the {args.policy} actor"
+          f"{', with ' + ', '.join(args.fine) if args.fine else ''}")
     print("| level | cells | final: reaching | final: median gap | final: best seed "
           "| kept: reaching | kept: median gap | kept: best seed | floor | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     started = time.perf_counter()
-    cfg = config.fast(env, n_updates=args.updates, curve_every=math.gcd(args.updates, 20))
-    result = apnjax.train(cfg, seeds=args.seeds,
-                          progress=False)
+    result = apnjax.train(cfg, seeds=args.seeds, progress=False)
     print(_row(result, time.perf_counter() - started), flush=True)
     for _ in range(args.levels - 1):
         started = time.perf_counter()
-        result = refine(result, 2, cells=not args.cells_first, progress=False)
+        result = refine(result, 2, cells=not args.cells_first, progress=False,
+                        policy=args.policy, **fine_changes)
         print(_row(result, time.perf_counter() - started), flush=True)
 
 

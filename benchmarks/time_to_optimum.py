@@ -5,12 +5,14 @@ policies kept by then (``TrainResult.best_params``).
 
     python benchmarks/time_to_optimum.py                    # 20 seeds, key 0, ~5 minutes
     python benchmarks/time_to_optimum.py --key 1 --json out.json
+    python benchmarks/time_to_optimum.py --greedy mode     # each cell's most probable heading
 
 The recipe (``RECIPE`` below) is ``config.fast`` with the reward per time used
 (``charge_partial_step=True``, so the return is -0.1 T / dt plus the goal reward), Monte-Carlo
-advantages (GAE lambda 1.0) and twice the default length with the learning rate decaying to
-5% of its start. Compilation and one warm-up chunk are timed apart; the goal times count
-from the start of the timed run. Wall-clock depends on the machine and on what else runs on it.
+advantages (GAE lambda 1.0), twice the default length with the learning rate decaying to
+5% of its start, and the greedy policy by each cell's most probable heading. Compilation and
+one warm-up chunk are timed apart; the goal times count from the start of the timed run.
+Wall-clock depends on the machine and on what else runs on it.
 """
 
 from __future__ import annotations
@@ -29,7 +31,10 @@ from apnjax import config, optimal, preset
 from apnjax.evaluation import summarize
 from apnjax.training import train
 
-RECIPE = dict(gae_lambda=1.0, n_updates=1600, final_lr_fraction=0.05)
+# Each cell's most probable heading: on this reward the kept policies' median came to +0.79%
+# by it and +0.91% by the heading nearest the mean (BENCHMARKS.md, "The greedy heading: mode
+# or mean").
+RECIPE = dict(gae_lambda=1.0, n_updates=1600, final_lr_fraction=0.05, greedy="mode")
 TIME_LIMIT = 420.0  # seconds: a bound on the timed run, not part of the recipe
 TOLERANCES = (0.02, 0.01, 0.005)
 # "final": each curve point's greedy paths; "best": the policies kept by then (each seed's
@@ -55,6 +60,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--key", type=int, default=0)
+    parser.add_argument("--greedy", default=None, choices=config.GREEDY_RULES,
+                        help="how the greedy policy reads a cell's heading (TrainConfig.greedy;"
+                        " default: RECIPE's)")
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args()
 
@@ -64,13 +72,14 @@ def main() -> None:
                               radius=env.target_radius).time
     floor_steps = math.ceil(reference / env.dt)
     floor_gap = floor_steps * env.dt / reference - 1.0
-    cfg = config.fast(env, **RECIPE)
+    cfg = config.fast(env, **{**RECIPE, **({"greedy": args.greedy} if args.greedy else {})})
     print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPUs")
     print(f"linear-I, {args.seeds} seeds, key {args.key}: ball optimum T* = {reference:.6f}; "
           f"1% goal: median <= {reference * 1.01:.4f}; a whole-step reward's best is "
           f"{floor_steps} steps, T in ({reference:.4f}, {floor_steps * env.dt:.4f}] "
           f"(+{100 * floor_gap:.2f}%)")
-    print(f"recipe: config.fast(env with charge_partial_step=True, {RECIPE})")
+    print(f"recipe: config.fast(env with charge_partial_step=True, {RECIPE}), "
+          f"greedy={cfg.greedy!r}")
 
     started = time.perf_counter()
     train(cfg, seeds=args.seeds, key=args.key, progress=False, stop_after=cfg.curve_every)
@@ -102,6 +111,7 @@ def main() -> None:
         figures = dict(
             jax=jax.__version__, devices=[str(d) for d in jax.devices()],
             cpu_count=os.cpu_count(), seeds=args.seeds, key=args.key, recipe=RECIPE,
+            greedy=cfg.greedy,
             charge_partial_step=True, reference_time=float(reference),
             floor_steps=floor_steps, floor_gap=floor_gap, warmup_seconds=warmup_seconds,
             reached=final.reached, median_time=final.median_time, median_gap=final.median_gap,

@@ -1,6 +1,7 @@
 
 import dataclasses
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 from test_train import OPTIMAL_TIME, SMALL, TINY, _fast
 
 from apnjax import config, evaluation, training
-from apnjax.agents import cell_batch, networks
+from apnjax.agents import cell_batch, networks, policy_head
 
 CFG = _fast()
 
@@ -60,12 +61,21 @@ def test_batches_of_parameters_and_paths_that_miss():
 
 
 def test_evaluating_a_training_result_repeats_its_greedy_paths():
-    result = training.train(CFG, seeds=2, progress=False)
+    assert CFG.greedy == "mean"  # the fast recipe's, in a deterministic environment
+    result = training.train(config.replace(CFG, greedy="mode"), seeds=2, progress=False)
     again = evaluation.evaluate(result)
     np.testing.assert_array_equal(again.path, result.greedy.positions)
     np.testing.assert_array_equal(again.arrival_time, result.arrival_time)
     np.testing.assert_array_equal(again.steps, result.greedy.length)
     assert networks.table(result.params).shape[0] == 2
+    # The greedy rule changes what a run judges, not what it learns.
+    by_mean = training.train(CFG, seeds=2, progress=False)
+    chex.assert_trees_all_equal(by_mean.params, result.params)
+    np.testing.assert_array_equal(evaluation.evaluate(by_mean).path, by_mean.greedy.positions)
+    np.testing.assert_array_equal(evaluation.evaluate(by_mean, greedy="mode").path,
+                                  result.greedy.positions)
+    kept = evaluation.evaluate(by_mean, policy="best").arrival_time
+    np.testing.assert_allclose(kept, np.min(by_mean.curves.greedy_time, axis=1))
 
 
 def test_bare_parameters_need_a_config():
@@ -153,3 +163,44 @@ def test_the_best_policy_is_refused_where_one_noisy_flight_chose_it():
         evaluation.evaluate({"params": {}}, config=noisy, policy="best")
     with pytest.raises(ValueError, match="policy must be one of"):
         evaluation.summarize(result, policy="last")
+
+
+def _nearest_mean_heading(logits: np.ndarray) -> np.ndarray:
+    """NumPy reference: the index of the heading nearest the softmax's mean direction."""
+    n = logits.shape[-1]
+    weights = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    weights /= weights.sum(axis=-1, keepdims=True)
+    angles = 2 * np.pi * np.arange(n) / n
+    direction = np.arctan2(weights @ np.sin(angles), weights @ np.cos(angles))
+    return np.mod(np.round(direction / (2 * np.pi) * n).astype(int), n)
+
+
+def test_the_mean_rule_takes_the_heading_nearest_the_policys_mean_direction():
+    logits = 2.0 * jax.random.normal(jax.random.key(3), (200, 8))
+    np.testing.assert_array_equal(policy_head.greedy(logits, CFG.env, "mean"),
+                                  _nearest_mean_heading(np.asarray(logits, np.float64)))
+    np.testing.assert_array_equal(policy_head.greedy(logits, CFG.env),
+                                  np.argmax(np.asarray(logits), axis=-1))
+    # Half the mass east, half north: the mean is the diagonal, which neither mode is.
+    split = jnp.zeros(8).at[0].set(50.0).at[2].set(50.0)
+    assert int(policy_head.greedy(split, CFG.env, "mean")) == 1
+    assert int(policy_head.greedy(split, CFG.env, "mode")) == 0
+    # A uniform policy has no mean direction: its mode stands.
+    assert int(policy_head.greedy(jnp.zeros(8), CFG.env, "mean")) == 0
+
+
+def test_evaluate_reads_each_cells_heading_by_the_chosen_rule():
+    params = _policy_heading(0)
+    params["params"]["logits"]["bias"] = jnp.zeros(8).at[0].set(50.0).at[2].set(50.0)
+    by_mode = evaluation.evaluate(params, CFG, greedy="mode")
+    by_mean = evaluation.evaluate(params, config.replace(CFG, greedy="mode"), greedy="mean")
+    in_config = evaluation.evaluate(params, CFG)
+    assert not bool(by_mode.reached)
+    assert bool(by_mean.reached)
+    assert float(by_mean.arrival_time) == pytest.approx(OPTIMAL_TIME, abs=1e-5)
+    np.testing.assert_array_equal(in_config.path, by_mean.path)
+    with pytest.raises(ValueError, match="greedy must be one of"):
+        evaluation.evaluate(params, CFG, greedy="median")
+    with pytest.raises(ValueError, match="greedy must be one of"):
+        config.replace(CFG, greedy="argmax")
+

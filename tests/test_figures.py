@@ -119,13 +119,13 @@ def test_fig3a_draws_policy_map_best_path_and_dashed_exact_optimum(runs):
 def test_policy_and_value_maps_are_the_networks_on_every_cell(runs):
     result = storage.load_result(runs, "linear-I")
     cfg = result.config
-    from apnjax.agents import networks
+    from apnjax.agents import networks, policy_head
 
     actor, critic = networks.make_networks(cfg.env, cfg.algorithm.actor_hidden, cfg.critic_width)
     seed = 1
     cell = 7 * cfg.env.resolution[1] + 3  # cell (i_x, i_y) = (7, 3)
     params = jax.tree.map(lambda leaf: leaf[seed], result.state.actor.params)
-    action = int(jnp.argmax(actor.apply(params, jnp.int32(cell))))
+    action = int(policy_head.greedy(actor.apply(params, jnp.int32(cell)), cfg.env, cfg.greedy))
     headings = analysis.policy_headings(result, seed)
     assert headings.shape == cfg.env.resolution
     assert headings[7, 3] == pytest.approx(2 * np.pi * action / cfg.env.n_headings)

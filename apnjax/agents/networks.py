@@ -200,9 +200,10 @@ def with_rows(module: nn.Module, variables, cells: Array) -> tuple[nn.Module, di
 
 def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvParams,
                    key: Array | None = None, start: Array | None = None,
-                   target: Array | None = None):
-    """Runs the greedy policy (the argmax heading, or a continuous policy's mean angle) once
-    from the start (or from ``start``) to the target (or to ``target``).
+                   target: Array | None = None, rule: str = "mode"):
+    """Runs the greedy policy (the most probable heading or, by ``rule``, the one nearest the
+    policy's mean direction; a continuous policy's mean angle) once from the start (or from
+    ``start``) to the target (or to ``target``).
 
     Args:
         actor: the policy network.
@@ -212,13 +213,14 @@ def greedy_rollout(actor: nn.Module, actor_params, env_params: environment.EnvPa
             environment reads it.
         start: (2,) where it starts (default ``env_params.start``).
         target: (2,) the target ball's centre (default ``env_params.target``).
+        rule: how each cell's heading is read from its policy (``policy_head.greedy``).
 
     Returns:
         An ``apnjax.env.Trajectory`` (the episode limit ends a policy that cycles).
     """
     def policy(key, obs):
         del key
-        return policy_head.greedy(actor.apply(actor_params, obs), env_params)
+        return policy_head.greedy(actor.apply(actor_params, obs), env_params, rule)
 
     return environment.rollout(jax.random.key(0) if key is None else key, env_params, policy,
                                start, target)

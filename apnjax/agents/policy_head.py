@@ -12,7 +12,9 @@ the circle) whose likelihood ratios and policy gradients are those of the unwrap
 
 ``distribution(outputs, env)`` turns the output into the distribution's parameters (the
 log-probabilities, or the mean angle and the log standard deviation); ``sample``,
-``log_prob`` and ``entropy`` read those; ``greedy`` gives the greedy action of an output.
+``log_prob`` and ``entropy`` read those; ``greedy`` gives the greedy action of an output by
+one of ``GREEDY_RULES``: the most probable heading (``"mode"``, the paper's) or the heading
+nearest the policy's mean direction (``"mean"``).
 """
 
 from __future__ import annotations
@@ -33,6 +35,11 @@ MIN_LOG_STD = -5.0
 # updates).
 INITIAL_LOG_STD = math.log(math.pi)
 _GAUSSIAN_ENTROPY = 0.5 * math.log(2.0 * math.pi * math.e)
+# How a deterministic heading is read from a cell's policy: the most probable heading (the
+# paper's greedy policy), or the heading nearest the mean direction of pi(.|s). The mode of a
+# broad softmax over 60 headings moves by a heading or more between neighbouring cells where
+# its mean does not (BENCHMARKS.md, "The greedy heading: mode or mean").
+GREEDY_RULES = ("mode", "mean")
 
 
 def output_size(env_params) -> int:
@@ -80,17 +87,39 @@ def entropy(dist: Array, env_params) -> Array:
     return -jnp.sum(jnp.exp(dist) * dist, axis=-1)
 
 
-def greedy(outputs: Array, env_params) -> Array:
-    """The greedy action of the actor's output: the most likely heading index, or the mean
-    angle."""
+def greedy(outputs: Array, env_params, rule: str = "mode") -> Array:
+    """The greedy action of the actor's output.
+
+    Args:
+        outputs: the actor's output (last axis: the logits, or a continuous head's three).
+        env_params: the environment (its headings).
+        rule: one of ``GREEDY_RULES``. ``"mode"``: the most probable heading index;
+            ``"mean"``: the index of the heading nearest the circular mean of the softmax's
+            headings, sum_m pi(m) n(psi_m) (the most probable one where that sum is zero).
+            With continuous headings both are the Gaussian's mean angle.
+
+    Returns:
+        The action of every row: heading indices (int32) or angles.
+    """
     if env_params.continuous_headings:
         return jnp.arctan2(outputs[..., 1], outputs[..., 0])
-    return jnp.argmax(outputs, axis=-1).astype(jnp.int32)
+    mode = jnp.argmax(outputs, axis=-1).astype(jnp.int32)
+    if rule == "mode":
+        return mode
+    n_headings = outputs.shape[-1]
+    probabilities = jax.nn.softmax(outputs, axis=-1)
+    angles = 2.0 * jnp.pi * jnp.arange(n_headings) / n_headings
+    mean_x = probabilities @ jnp.cos(angles)
+    mean_y = probabilities @ jnp.sin(angles)
+    nearest = jnp.round(jnp.arctan2(mean_y, mean_x) * n_headings / (2.0 * jnp.pi))
+    nearest = jnp.mod(nearest.astype(jnp.int32), n_headings)
+    # A policy symmetric about its centre has no mean direction.
+    return jnp.where(jnp.hypot(mean_x, mean_y) > 1e-6, nearest, mode)
 
 
 def _gaussian_log_prob(standardised: Array, log_std: Array) -> Array:
     return -0.5 * standardised**2 - log_std - 0.5 * math.log(2.0 * math.pi)
 
 
-__all__ = ["MIN_LOG_STD", "distribution", "entropy", "greedy", "log_prob", "output_size",
-           "sample"]
+__all__ = ["GREEDY_RULES", "MIN_LOG_STD", "distribution", "entropy", "greedy", "log_prob",
+           "output_size", "sample"]
