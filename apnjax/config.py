@@ -59,7 +59,7 @@ class TrainConfig:
             evaluation); must divide ``n_updates``. Also the granularity of progress reports.
         greedy: how the deterministic policy (the curves' greedy paths, the policy a run
             keeps, ``apnjax.evaluate``) reads a heading from each cell's policy, one of
-            ``GREEDY_RULES``: ``"mode"``, the most probable heading (the paper's), or
+            ``GREEDY_RULES``: ``"mode"``, the most probable heading (the paper recipe's), or
             ``"mean"``, the heading nearest the policy's mean direction.
     """
 
@@ -187,7 +187,7 @@ def fast(env, **changes) -> TrainConfig:
     the policies the runs keep then lie within 2% on all four analytic presets by 200-540
     updates, their worst median +1.44% against +1.64% by the most probable heading
     (BENCHMARKS.md, "The greedy heading: mode or mean"); a noisy environment, not measured,
-    keeps the paper's most probable heading.
+    keeps the most probable heading.
 
     Args:
         env: an ``EnvParams`` or a ``Preset``.

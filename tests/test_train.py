@@ -570,8 +570,8 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert config.fast(sensing).algorithm.actor_hidden == (250, 50)
     noisy = dataclasses.replace(preset("linear-I").env, rotational_diffusion=0.3)
     assert config.fast(noisy).algorithm.actor_hidden == (250, 50)
-    # The greedy heading: nearest the mean in the fast recipe; the paper's mode under noise
-    # (not measured there) and in the paper recipe.
+    # The greedy heading: nearest the mean in the fast recipe; the mode under noise (not
+    # measured there) and in the paper recipe.
     assert (fast_cfg.greedy, config.fast(noisy).greedy, paper_cfg.greedy) == ("mean", "mode",
                                                                              "mode")
     assert config.fast(preset("linear-I"), greedy="mode").greedy == "mode"

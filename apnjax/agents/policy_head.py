@@ -13,7 +13,7 @@ the circle) whose likelihood ratios and policy gradients are those of the unwrap
 ``distribution(outputs, env)`` turns the output into the distribution's parameters (the
 log-probabilities, or the mean angle and the log standard deviation); ``sample``,
 ``log_prob`` and ``entropy`` read those; ``greedy`` gives the greedy action of an output by
-one of ``GREEDY_RULES``: the most probable heading (``"mode"``, the paper's) or the heading
+one of ``GREEDY_RULES``: the most probable heading (``"mode"``) or the heading
 nearest the policy's mean direction (``"mean"``).
 """
 
@@ -35,10 +35,11 @@ MIN_LOG_STD = -5.0
 # updates).
 INITIAL_LOG_STD = math.log(math.pi)
 _GAUSSIAN_ENTROPY = 0.5 * math.log(2.0 * math.pi * math.e)
-# How a deterministic heading is read from a cell's policy: the most probable heading (the
-# paper's greedy policy), or the heading nearest the mean direction of pi(.|s). The mode of a
-# broad softmax over 60 headings moves by a heading or more between neighbouring cells where
-# its mean does not (BENCHMARKS.md, "The greedy heading: mode or mean").
+# How a deterministic heading is read from a cell's policy (the paper does not say how it
+# read its paths): the most probable heading, or the heading nearest the mean direction of
+# pi(.|s). The mode of a broad softmax over 60 headings jumps by a heading or more between
+# neighbouring cells where its mean does not (BENCHMARKS.md, "The greedy heading: mode or
+# mean").
 GREEDY_RULES = ("mode", "mean")
 
 
@@ -101,6 +102,8 @@ def greedy(outputs: Array, env_params, rule: str = "mode") -> Array:
     Returns:
         The action of every row: heading indices (int32) or angles.
     """
+    if rule not in GREEDY_RULES:
+        raise ValueError(f"rule must be one of {list(GREEDY_RULES)}, got {rule!r}")
     if env_params.continuous_headings:
         return jnp.arctan2(outputs[..., 1], outputs[..., 0])
     mode = jnp.argmax(outputs, axis=-1).astype(jnp.int32)
