@@ -24,6 +24,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from apnjax import _checks
+
 Array = jax.Array
 
 # The narrowest continuous policy: a spread of exp(-5) = 0.4 degrees.
@@ -102,8 +104,7 @@ def greedy(outputs: Array, env_params, rule: str = "mode") -> Array:
     Returns:
         The action of every row: heading indices (int32) or angles.
     """
-    if rule not in GREEDY_RULES:
-        raise ValueError(f"rule must be one of {list(GREEDY_RULES)}, got {rule!r}")
+    _checks.one_of("rule", rule, GREEDY_RULES)
     if env_params.continuous_headings:
         return jnp.arctan2(outputs[..., 1], outputs[..., 0])
     mode = jnp.argmax(outputs, axis=-1).astype(jnp.int32)
