@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apnjax import env as environment
-from apnjax.agents import cell_batch, policy_head
+from apnjax.agents import cell_batch, networks, policy_head
 from apnjax.env import EnvParams
 from apnjax.optimal.gap import resample_path
 
@@ -54,11 +54,13 @@ def policy_headings(result, seed: int) -> np.ndarray:
 
 
 def critic_values(result, seed: int) -> np.ndarray:
-    """The critic's value V of every cell for one seed, shape (nx, ny)."""
+    """The critic's value V of every cell for one seed, shape (nx, ny) (a critic of the
+    position: at the cells' centres)."""
     cfg = result.config
     critic = cell_batch.networks_for(cfg).critic
-    values = critic.apply(_seed_params(result.state.critic.params, seed),
-                          jnp.arange(cfg.env.n_cells))
+    inputs = (networks.unit_position(environment.cell_centers(cfg.env), cfg.env)
+              if cfg.critic_input == "position" else jnp.arange(cfg.env.n_cells))
+    values = critic.apply(_seed_params(result.state.critic.params, seed), inputs)
     return _cell_grid(values, cfg.env)
 
 

@@ -94,10 +94,22 @@ class TrainConfig:
                     f"a batch summed per cell; {what} keeps its batch sample by sample: use "
                     "row_updates='dense'"
                 )
+        if self.critic_input == "position" and per_sample(self.env):
+            raise ValueError(
+                "critic_input='position' gives a critic of the position to a policy of the "
+                "cell over discrete headings; this environment's batches are kept sample by "
+                "sample (a sense vector or continuous headings): use critic_input='cell'"
+            )
         if self.n_updates % self.curve_every:
             raise ValueError(
                 f"curve_every ({self.curve_every}) must divide n_updates ({self.n_updates})"
             )
+
+    @property
+    def critic_input(self) -> str:
+        """What the critic sees: ``"cell"`` or ``"position"`` (``VectorisedHyperparameters.
+        critic_input``; the paper's episodic A2C always sees the cell)."""
+        return getattr(self.algorithm, "critic_input", "cell")
 
     @property
     def critic_width(self) -> int:

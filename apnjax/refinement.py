@@ -7,6 +7,8 @@ the coarser one. Both networks begin with a row-lookup table (one row per cell, 
 ``apnjax.agents.networks``), so prolongation is exact and simple: every fine cell starts with
 the row of the coarse cell that holds it, and the fine networks compute at first exactly the
 coarse policy and values. The remaining weights are copied; the Adam moments start afresh.
+A critic of the position (``critic_input="position"``) is prolonged by interpolation: its
+fine nodes take the coarse critic's bilinear values there, which is again the same function.
 
     coarse = apnjax.train(config.fast(env), seeds=20)
     fine = apnjax.refine(coarse, factor=2)       # half the step, half the cell width
@@ -28,6 +30,13 @@ from apnjax.agents import networks, optimiser
 from apnjax.agents.hyperparameters import VectorisedHyperparameters
 from apnjax.config import TrainConfig, replace
 from apnjax.env import EnvParams, cell_centers, cell_index
+
+# The fine run's changes that measured best on shear-II and linear-I (BENCHMARKS.md, "Refining
+# with Monte-Carlo windows"): GAE lambda 1.0 over rollout windows of 128 steps, which span most
+# of a refined episode, in 32 envs (the fast recipe's batch of 4,096 samples). With the
+# recipe's 16-step windows nearly every advantage bootstraps from the critic at the window's
+# end, and the refined learner stays a step or two behind the best step count.
+LONG_WINDOWS = dict(gae_lambda=1.0, n_envs=32, n_steps=128)
 
 
 def refined_env(env: EnvParams, factor: int = 2, *, cells: bool = True) -> EnvParams:
@@ -85,10 +94,24 @@ def prolong(variables, parents) -> dict:
     return networks.with_table(variables, kernel)
 
 
+def prolong_nodes(variables, resolution: tuple[int, int]) -> dict:
+    """A ``PositionCritic``'s variables on the lattice of ``resolution`` cells: each node
+    takes the coarse critic's value at its place (exact wherever the lattices nest: a
+    bilinear function on a coarse cell is bilinear on each fine cell inside it). Leading
+    batch axes (seeds) are kept."""
+    nodes = variables["params"]["nodes"]
+    axes = [jnp.linspace(0.0, 1.0, n + 1) for n in resolution]
+    places = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+    interpolate = functools.partial(networks.bilinear, unit_positions=places)
+    for _ in range(nodes.ndim - 2):
+        interpolate = jax.vmap(interpolate)
+    return {**variables, "params": {**variables["params"], "nodes": interpolate(nodes)}}
+
+
 def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool,
                     cells: bool, changes: dict):
     algorithm = cfg.algorithm
-    if algorithm.critic_hidden is None:
+    if algorithm.critic_hidden is None and cfg.critic_input == "cell":
         raise ValueError(
             "refine needs a critic of fixed width (critic_hidden); the paper's critic is as wide "
             "as the grid has cells, so its weights do not carry over to a finer grid"
@@ -127,7 +150,8 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
         progress, devices: as for ``apnjax.train``.
         policy: which coarse actor the fine one starts from: ``"final"`` (``result.params``)
             or ``"best"`` (``result.best_params``, the fastest greedy policy the coarse run
-            kept); the critic is the final one either way.
+            kept); the critic is the final one either way (a fresh one where ``changes`` give
+            another ``critic_input``).
         **changes: fields of the fine run's config or algorithm (``config.replace``), applied
             last, e.g. ``actor_lr=1e-3``; a ``discount`` given here is taken as it is.
 
@@ -145,8 +169,17 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
     seeds = len(np.asarray(result.state.update))
     mesh, keys = training._seed_keys(seeds, key, devices)
     fresh = training._init_seeds(keys, cfg, mesh)
-    actor, critic = (jax.vmap(lambda p: optimiser.network_state(p, cfg))(prolong(p, parents))
-                     for p in (result.policy_params(policy), result.state.critic.params))
+    def fine_state(params):
+        return jax.vmap(lambda p: optimiser.network_state(p, cfg))(params)
+
+    actor = fine_state(prolong(result.policy_params(policy), parents))
+    coarse_critic = result.state.critic.params
+    if cfg.critic_input != result.config.critic_input:  # another kind of critic: a fresh one
+        critic = fresh.critic
+    elif networks.has_table(coarse_critic):
+        critic = fine_state(prolong(coarse_critic, parents))
+    else:
+        critic = fine_state(prolong_nodes(coarse_critic, cfg.env.resolution))
     # A fresh copy laid over the mesh: the chunks donate their input, and the shared weights
     # must not be taken from the coarse result.
     runner = sharding.distribute(fresh._replace(actor=actor, critic=critic), mesh)
@@ -155,4 +188,5 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
                                                       progress, started))
 
 
-__all__ = ["parent_cells", "prolong", "refine", "refined_env", "scaled_env"]
+__all__ = ["LONG_WINDOWS", "parent_cells", "prolong", "prolong_nodes", "refine", "refined_env",
+           "scaled_env"]

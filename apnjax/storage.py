@@ -276,8 +276,9 @@ def _from_version_2(spec):
     algorithm = EpisodicA2C if old.pop("mode") == "paper" else PPO
     own = {f.name for f in dataclasses.fields(algorithm)}
     fields = {name: old.pop(name) for name in ("env", "n_updates", "curve_every")}
+    # Settings added since (e.g. ``critic_input``) take their class defaults when decoded.
     fields["algorithm"] = {"dataclass": _import_name(algorithm),
-                           "fields": {name: old[name] for name in own}}
+                           "fields": {name: old[name] for name in own if name in old}}
     return {"dataclass": spec["dataclass"], "fields": fields}
 
 

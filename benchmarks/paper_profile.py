@@ -1,6 +1,6 @@
-"""Where a paper-mode update's time goes: the whole update, the update without its optimiser
-step, and the optimiser step alone (dense Adam, deferred rows, lazy rows, lazy rows with a
-256-unit critic).
+"""Where an update's time goes with the paper's networks: the whole update, the update without
+its optimiser step, and the optimiser step alone (dense Adam, deferred rows, lazy rows, lazy
+rows with a 256-unit critic), for the paper recipe or (``--recipe fast``) the fast recipe.
 
 Chunks of updates run jitted and donated as in ``apnjax.train`` (20 seeds, linear-I, the
 paper's networks). Prints ms per update, live agent-steps per update and per second, and, for
@@ -12,6 +12,14 @@ instead (its seeds repeated to ``--seeds``), e.g. a run that has learnt to arriv
 episodes and visited cells are those of late training.
 
     python benchmarks/paper_profile.py [--seeds 20] [--updates 20] [--from RESULT.apnjax]
+    python benchmarks/paper_profile.py --recipe fast --roofline   # issue 13, section 1
+
+``--roofline`` adds the memory bound: the machine's streaming bandwidth (a jitted
+``x * a + b`` over a 512 MB array, best of five), the distinct cells a batch visits per seed,
+and the least time any Adam on those table rows can take: each visited row of both tables,
+with its two moments, read and written once per epoch (6 x 4 bytes x width), at that bandwidth.
+Set beside the update time a target of agent-steps/s allows, it says whether the target is
+within the memory's reach.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from __future__ import annotations
 import argparse
 import functools
 import time
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -26,15 +35,21 @@ from jax import lax
 
 import apnjax
 from apnjax import config, storage, training
-from apnjax.agents import cell_batch, optimiser, rollouts
+from apnjax.agents import cell_batch, networks, optimiser
+from apnjax.agents.hyperparameters import ROW_UPDATES
 
 _SEED = ("seed",)
 
 
-def _config(start=None, **changes):
+RECIPES = ("paper", "fast")
+# The paper's networks: actor 250-50, a critic of one hidden unit per cell.
+PAPER_NETWORKS = dict(actor_hidden=(250, 50), critic_hidden=None)
+
+
+def _config(start=None, recipe: str = "paper", **changes):
     if start is not None:
         return config.replace(start.config, **changes)
-    return config.paper(apnjax.preset("linear-I"), **changes)
+    return config.recipe(recipe, apnjax.preset("linear-I"), **{**PAPER_NETWORKS, **changes})
 
 
 def _runner(cfg, seeds: int, start=None):
@@ -50,11 +65,11 @@ def _runner(cfg, seeds: int, start=None):
 
 
 def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, start=None,
-                 **changes) -> tuple[float, float]:
+                 recipe: str = "paper", **changes) -> tuple[float, float]:
     """(ms per update, live agent-steps per update) of ``training._run_seeds`` (optionally
     with the optimiser step removed; the batch is then dead code, so what remains is the
     rollout and the chunk's settling)."""
-    cfg = _config(start, **changes)
+    cfg = _config(start, recipe, **changes)
     original = optimiser.optimise
     if skip_optimiser:
         optimiser.optimise = lambda nets, actor, critic, batch, cfg, axes: (actor, critic)
@@ -78,24 +93,38 @@ def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, start=N
         jax.clear_caches()
 
 
-def optimiser_step(seeds: int, updates: int, start=None, **changes) -> tuple[float, float]:
-    """(ms per optimiser step, XLA bytes accessed per step) on one fixed batch."""
-    cfg = _config(start, **changes)
+class OptimiserStep(NamedTuple):
+    """The optimiser's share of an update on one fixed batch (all of an update's epochs)."""
+
+    ms: float  # per update
+    bytes_accessed: float  # XLA's cost analysis, per update
+    distinct_cells: float  # cells the batch visits, mean over the seeds
+    table_widths: tuple[int, int]  # floats in a row of the actor's and the critic's table
+    epochs: int
+
+
+def optimiser_step(seeds: int, updates: int, start=None, recipe: str = "paper",
+                   **changes) -> OptimiserStep:
+    """The optimiser steps of an update (``epochs`` of them) timed on one fixed batch."""
+    cfg = _config(start, recipe, **changes)
     _, runner = _runner(cfg, seeds, start)
     nets = cell_batch.networks_for(cfg)
+    epochs = cfg.algorithm.epochs
 
     def batch_of(r):
-        episodes = rollouts.collect_episodes(r.key, nets.actor, r.actor.params, cfg, _SEED)
-        return rollouts.monte_carlo_batch(episodes, nets.critic, r.critic.params, cfg, _SEED)
+        pair = optimiser.current_pair(r.actor, r.critic, cfg)
+        return cfg.algorithm.collect(r.key, r.pool, nets, *pair, cfg, _SEED)[0]
 
     batch = jax.jit(jax.vmap(batch_of, axis_name="seed"))(runner)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def steps(states, batch):
         def one(states, _):
-            step = jax.vmap(lambda a, c, b: optimiser.optimise(nets, a, c, b, cfg, _SEED),
-                            axis_name="seed")
-            return step(*states, batch), None
+            def epochs_of(actor, critic, batch):
+                for _ in range(epochs):
+                    actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, _SEED)
+                return actor, critic
+            return jax.vmap(epochs_of, axis_name="seed")(*states, batch), None
         return lax.scan(one, states, None, length=updates)[0]
 
     states = (runner.actor, runner.critic)
@@ -108,21 +137,51 @@ def optimiser_step(seeds: int, updates: int, start=None, **changes) -> tuple[flo
     seconds = (time.perf_counter() - started) / updates
     cost = steps.lower(states, batch).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
-    return seconds * 1e3, float(cost.get("bytes accessed", np.nan)) / updates
+    widths = tuple(int(networks.table(s.params).shape[-1]) for s in states)
+    return OptimiserStep(seconds * 1e3, float(cost.get("bytes accessed", np.nan)) / updates,
+                         float(np.mean(np.asarray(batch.n_unique))), widths, epochs)
+
+
+def stream_bandwidth(megabytes: int = 512, repeats: int = 5) -> float:
+    """Bytes per second of a jitted ``x * a + b`` over a float32 array (read once, written
+    once), best of ``repeats``: what the memory streams when nothing else is in the way."""
+    x = jax.numpy.ones(megabytes * 2**20 // 4, jax.numpy.float32)
+    axpb = jax.jit(lambda x: x * 1.0001 + 0.5)
+    jax.block_until_ready(axpb(x))
+    best = np.inf
+    for _ in range(repeats):
+        started = time.perf_counter()
+        jax.block_until_ready(axpb(x))
+        best = min(best, time.perf_counter() - started)
+    return 2 * x.nbytes / best
+
+
+def adam_bytes(seeds: int, step: OptimiserStep) -> float:
+    """The least an update's Adam must stream: every visited row of both tables, and its two
+    moments, read and written once per epoch."""
+    return seeds * step.distinct_cells * sum(step.table_widths) * 4 * 6 * step.epochs
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--recipe", default="paper", choices=RECIPES,
+                        help="the recipe run with the paper's networks")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--from", dest="start", default=None, metavar="RESULT",
-                        help="start from this saved paper-mode result (apnjax.storage.save)")
+                        help="start from this saved result (apnjax.storage.save) of the recipe")
+    parser.add_argument("--rows", nargs="+", default=None, choices=ROW_UPDATES,
+                        help="row updates to time (default: all three; fast: lazy, deferred)")
     parser.add_argument("--row-chunks", type=int, nargs="+", default=[],
                         help="also time the whole update (the recipe's rows) at these row_chunk")
+    parser.add_argument("--roofline", action="store_true",
+                        help="also print the memory bound of the recipe's own row updates")
+    parser.add_argument("--target", type=float, default=300_000,
+                        help="live agent-steps/s to set beside the bound (--roofline)")
     args = parser.parse_args()
     start = None if args.start is None else storage.load(args.start)
     where = "fresh networks" if start is None else f"from {args.start}"
-    print(f"paper networks, {args.seeds} seeds, {where}, {jax.devices()}")
+    print(f"{args.recipe} recipe, paper networks, {args.seeds} seeds, {where}, {jax.devices()}")
     print("| what runs | ms / update | live steps / update | live steps / s | bytes / update |")
     print("|---|---|---|---|---|")
 
@@ -131,21 +190,55 @@ def main() -> None:
         print(" | ".join(["", label, f"{ms:.0f}", *steps,
                           "" if moved is None else f"{moved / 1e6:.0f} MB", ""]).strip())
 
-    run = functools.partial(whole_update, args.seeds, args.updates, start=start)
+    run = functools.partial(whole_update, args.seeds, args.updates, start=start,
+                            recipe=args.recipe)
+    step = functools.partial(optimiser_step, args.seeds, args.updates, start=start,
+                             recipe=args.recipe)
+    own_rows = _config(start, args.recipe).algorithm.row_updates
     # A saved state has its own optimiser's layout: from one, only its row updates run.
-    row_modes = ("dense", "deferred", "lazy") if start is None else (
-        start.config.algorithm.row_updates,)
+    if start is not None:
+        row_modes = (own_rows,)
+    elif args.rows is not None:
+        row_modes = tuple(args.rows)
+    else:  # dense Adam moves every row of 20 paper tables: minutes for the fast recipe
+        row_modes = ROW_UPDATES if args.recipe == "paper" else ("lazy", "deferred")
     row("whole update without the optimiser step", *run(skip_optimiser=True))
+    whole = {}
     for rows in row_modes:
-        row(f"whole update, {rows} rows", *run(row_updates=rows))
+        whole[rows] = run(row_updates=rows)
+        row(f"whole update, {rows} rows", *whole[rows])
     for chunk in args.row_chunks:
         row(f"whole update, row_chunk {chunk}", *run(row_chunk=chunk))
     cases = [(f"{rows} rows", dict(row_updates=rows)) for rows in row_modes]
     if start is None:
         cases.append(("lazy rows, 256-unit critic", dict(row_updates="lazy", critic_hidden=256)))
+    steps = {}
     for label, changes in cases:
-        ms, moved = optimiser_step(args.seeds, args.updates, start=start, **changes)
-        row(f"optimiser step alone, {label}", ms, moved=moved)
+        steps[label] = step(**changes)
+        row(f"optimiser step alone, {label}", steps[label].ms, moved=steps[label].bytes_accessed)
+    if args.roofline:
+        _roofline(args, own_rows, whole.get(own_rows) or run(row_updates=own_rows),
+                  steps.get(f"{own_rows} rows") or step(row_updates=own_rows))
+
+
+def _roofline(args, rows: str, whole: tuple[float, float], step: OptimiserStep) -> None:
+    """Prints the memory bound of the recipe's own row updates beside the target's budget."""
+    bandwidth = stream_bandwidth()
+    least = adam_bytes(args.seeds, step)
+    bound_ms = least / bandwidth * 1e3
+    whole_ms, live = whole
+    budget_ms = live / args.target * 1e3
+    actor_width, critic_width = step.table_widths
+    print(f"\nroofline ({rows} rows): streaming bandwidth {bandwidth / 1e9:.1f} GB/s (jitted "
+          f"x * a + b over 512 MB, best of 5)")
+    print(f"distinct cells a batch visits: {step.distinct_cells:,.0f} per seed; table rows of "
+          f"{actor_width} (actor) + {critic_width} (critic) floats, {step.epochs} epoch(s)")
+    print(f"least Adam traffic: {least / 1e6:,.0f} MB per update -> at least {bound_ms:.0f} ms "
+          f"at that bandwidth; the optimiser step takes {step.ms:.0f} ms "
+          f"({least / (step.ms * 1e-3) / 1e9:.1f} GB/s of that traffic)")
+    print(f"the target {args.target:,.0f} live steps/s at {live:,.0f} live steps per update "
+          f"leaves {budget_ms:.0f} ms per update; the whole update takes {whole_ms:.0f} ms; "
+          f"the Adam bound alone is {bound_ms / budget_ms:.2f}x the budget")
 
 
 if __name__ == "__main__":

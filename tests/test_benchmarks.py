@@ -86,8 +86,14 @@ def test_paper_profile_times_an_update_and_its_optimiser_step():
     profile = _script("paper_profile")
     ms, live = profile.whole_update(seeds=1, updates=1, skip_optimiser=True)
     assert ms > 0 and live > 0
-    ms, moved = profile.optimiser_step(seeds=1, updates=1, row_updates="lazy", critic_hidden=8)
-    assert ms > 0 and moved > 0
+    step = profile.optimiser_step(seeds=1, updates=1, row_updates="lazy", critic_hidden=8)
+    assert step.ms > 0 and step.bytes_accessed > 0 and step.epochs == 1
+    assert step.table_widths == (250, 8) and 0 < step.distinct_cells <= 53 * 53
+    # Each visited row of both tables and its two moments, read and written once an epoch.
+    assert profile.adam_bytes(2, step) == 2 * step.distinct_cells * 258 * 4 * 6
+    fast = profile.optimiser_step(seeds=1, updates=1, recipe="fast", critic_hidden=8)
+    assert fast.epochs == 2 and fast.table_widths == (250, 8)
+    assert profile.stream_bandwidth(megabytes=8, repeats=1) > 0
 
 
 def test_refinement_levels_keep_the_domain_and_scale_step_cells_and_radius():

@@ -5,6 +5,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 import dataclasses  # noqa: E402
+import functools  # noqa: E402
 import math  # noqa: E402
 import pickle  # noqa: E402
 
@@ -56,6 +57,7 @@ def with_greedy(result, policies):
     return result._replace(greedy=jax.tree.map(lambda *xs: jnp.stack(xs), *rollouts))
 
 
+@functools.cache  # the runs below and test_reproduce's: trained once per process
 def tiny_result(name, arriving=False):
     """A few-update training result of preset ``name``; with ``arriving``, its greedy paths
     are those of the two snapped optima (axis 0, then 2-D nearest) and one that leaves."""

@@ -155,7 +155,8 @@ def test_evaluate_in_a_noisy_environment_reports_the_monte_carlo_arrival():
     # Zero noise: every one of the episodes is the greedy path itself.
     zero_cfg = dataclasses.replace(result.config, env=dataclasses.replace(
         result.config.env, translational_diffusion=0.0))
-    zero = apnjax.evaluate(result.params, config=zero_cfg, episodes=50)
+    # As many episodes as the noisy evaluation below: one compiled program flies both.
+    zero = apnjax.evaluate(result.params, config=zero_cfg, episodes=200)
     arrived = np.isfinite(np.asarray(zero.arrival_time))
     np.testing.assert_array_equal(zero.arrival_fraction, arrived.astype(float))
     np.testing.assert_allclose(zero.mean_arrival_time[arrived],

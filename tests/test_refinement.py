@@ -42,8 +42,14 @@ def test_prolonged_networks_compute_the_coarse_networks_on_every_fine_cell():
                                    coarse.apply(variables, jnp.asarray(parents)), rtol=1e-6)
 
 
-def test_a_refined_run_starts_from_the_coarse_parameters():
-    coarse = apnjax.train(_fast(), seeds=2, progress=False)
+@pytest.fixture(scope="module")
+def coarse():
+    """Two seeds of test_train's fast configuration (a program test_train compiles too). The
+    tests below refine it by 2 for 2 updates, so that they share one fine program as well."""
+    return apnjax.train(_fast(), seeds=2, progress=False)
+
+
+def test_a_refined_run_starts_from_the_coarse_parameters(coarse):
     # With learning rates of 1e-20 training leaves the networks where they start.
     frozen = coarse._replace(config=apnjax.config.replace(coarse.config, actor_lr=1e-20,
                                                            critic_lr=1e-20))
@@ -72,9 +78,9 @@ def test_a_refined_run_starts_from_the_coarse_parameters():
         apnjax.refine(marked, factor=2, progress=False, policy="last")
 
 
-def test_refine_applies_changes_to_the_fine_run_after_its_own():
-    coarse = apnjax.train(_fast(), seeds=1, progress=False)
-    fine = apnjax.refine(coarse, factor=2, n_updates=1, progress=False, actor_lr=1e-3,
+def test_refine_applies_changes_to_the_fine_run_after_its_own(coarse):
+    # The changes are leaves of the configuration: the fine program is the test above's.
+    fine = apnjax.refine(coarse, factor=2, n_updates=2, progress=False, actor_lr=1e-3,
                          discount=0.95)
     assert fine.config.algorithm.actor_lr == 1e-3
     # A discount given by hand is taken as it is, not rescaled to the finer step.

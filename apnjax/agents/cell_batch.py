@@ -77,7 +77,7 @@ class Networks(NamedTuple):
 def networks_for(cfg: TrainConfig) -> Networks:
     """The modules that ``cfg`` asks for (paper widths unless it says otherwise)."""
     return Networks(*networks.make_networks(cfg.env, cfg.algorithm.actor_hidden,
-                                               cfg.critic_width))
+                                               cfg.critic_width, cfg.critic_input))
 
 
 def both(fn, *pairs) -> tuple:
@@ -185,15 +185,21 @@ def aggregate(index: CellIndex, actions: Array, valid: Array, actor_weight: Arra
 def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
                 cfg: TrainConfig) -> Array:
     """Actor loss + critic loss of one chunk of distinct cells (the networks' variables are
-    restricted to the chunk's rows; the two losses share no parameters)."""
+    restricted to the chunk's rows; the two losses share no parameters). Without a cell
+    critic (``nets.critic`` None: a critic of the position learns from its own samples) the
+    actor loss alone."""
     clip = cfg.algorithm.ratio_clip
     if data.baseline_weight is not None and clip is not None:
         raise ValueError("a batch whose baseline is pending (Monte-Carlo returns) has no "
                          "per-sample advantage signs: it cannot take a ratio clip")
+    if data.baseline_weight is not None and nets.critic is None:
+        raise ValueError("a batch whose baseline is pending (Monte-Carlo returns) needs the "
+                         "cell critic")
     cells = jnp.arange(data.cells.shape[0])
     log_probs = jax.nn.log_softmax(nets.actor.apply(actor_rows, cells))
-    values = nets.critic.apply(critic_rows, cells)
     weighted_advantage = data.advantage_pos + data.advantage_neg
+    if nets.critic is not None:
+        values = nets.critic.apply(critic_rows, cells)
     if data.baseline_weight is not None:
         # The critic as it stood before this update: its rows are not yet written.
         weighted_advantage -= lax.stop_gradient(values)[:, None] * data.baseline_weight
@@ -208,6 +214,8 @@ def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
     entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
     entropy_bonus = cfg.algorithm.entropy_coef * jnp.sum(data.entropy_weight * entropy)
     actor_loss = -jnp.sum(surrogate) - entropy_bonus
+    if nets.critic is None:
+        return actor_loss
     # sum_j w_j (V - Q_j)^2 = W V^2 - 2 V sum_j w_j Q_j + a constant.
     critic_loss = jnp.sum(data.value_weight * values**2 - 2.0 * data.value_moment * values)
     return actor_loss + critic_loss
@@ -219,23 +227,30 @@ def batch_chunk(batch: CellBatch, i: Array, cfg: TrainConfig) -> CellBatch:
     return jax.tree.map(lambda x: _chunk_of(x, i, chunk), batch._replace(n_unique=None))
 
 
-def row_gradients(actor_rows, critic_rows, data: CellBatch, nets: Networks,
-                  cfg: TrainConfig) -> tuple:
-    """(actor gradient, critic gradient) of one chunk's loss, for variables whose tables
-    hold the chunk's rows (``data`` from ``batch_chunk``)."""
+def _restricted(nets: Networks, cfg: TrainConfig) -> Networks:
     chunk = cfg.algorithm.row_chunk
-    on_rows = Networks(nets.actor.clone(n_cells=chunk), nets.critic.clone(n_cells=chunk))
-    return jax.grad(_chunk_loss, argnums=(0, 1))(actor_rows, critic_rows, data, on_rows, cfg)
+    return Networks(nets.actor.clone(n_cells=chunk),
+                    None if nets.critic is None else nets.critic.clone(n_cells=chunk))
 
 
-def chunk_gradients(actor_params, critic_params, batch: CellBatch, i: Array,
-                    nets: Networks, cfg: TrainConfig):
-    """(cells of chunk i, actor gradient, critic gradient); tables restricted to the chunk."""
+def row_gradients(rows: tuple, data: CellBatch, nets: Networks, cfg: TrainConfig) -> tuple:
+    """The gradients of one chunk's loss, one per network of ``nets`` (the actor's, then the
+    critic's unless ``nets.critic`` is None), for ``rows``: each network's variables with
+    its table holding the chunk's rows (``data`` from ``batch_chunk``)."""
+    on_rows = _restricted(nets, cfg)
+    if nets.critic is None:
+        return (jax.grad(_chunk_loss)(rows[0], None, data, on_rows, cfg),)
+    return jax.grad(_chunk_loss, argnums=(0, 1))(*rows, data, on_rows, cfg)
+
+
+def chunk_gradients(params: tuple, batch: CellBatch, i: Array, nets: Networks,
+                    cfg: TrainConfig):
+    """(cells of chunk i, the gradient of each network of ``params``); tables restricted to
+    the chunk."""
     data = batch_chunk(batch, i, cfg)
     n_cells = cfg.env.n_cells
-    return (data.cells,
-            *row_gradients(_gather(actor_params, data.cells, n_cells),
-                           _gather(critic_params, data.cells, n_cells), data, nets, cfg))
+    rows = tuple(_gather(p, data.cells, n_cells) for p in params)
+    return (data.cells, *row_gradients(rows, data, nets, cfg))
 
 
 def cell_gradients(nets: Networks, actor_params, critic_params, batch: CellBatch,
@@ -243,20 +258,24 @@ def cell_gradients(nets: Networks, actor_params, critic_params, batch: CellBatch
     """The full (dense) gradients of the batch loss with respect to both networks.
 
     Args:
-        nets: the (actor, critic) modules.
-        actor_params, critic_params: their variables.
+        nets: the (actor, critic) modules; a critic of None: the actor's alone.
+        actor_params, critic_params: their variables (``critic_params`` unused without a
+            cell critic).
         batch: the samples, summed per cell.
         cfg: the configuration (the algorithm's clip, entropy weight, chunk size).
         axes: vmap axis names shared by the seeds, or None.
 
     Returns:
-        (actor gradient, critic gradient), shaped like the variables.
+        (actor gradient, critic gradient), shaped like the variables; without a cell critic
+        (actor gradient,).
     """
+    params = (actor_params,) if nets.critic is None else (actor_params, critic_params)
+
     def body(i, totals):
-        cells, *grads = chunk_gradients(actor_params, critic_params, batch, i, nets, cfg)
+        cells, *grads = chunk_gradients(params, batch, i, nets, cfg)
         return both(lambda total, grad: _add_rows(total, grad, cells), totals, grads)
 
-    zeros = tuple(jax.tree.map(jnp.zeros_like, p) for p in (actor_params, critic_params))
+    zeros = tuple(jax.tree.map(jnp.zeros_like, p) for p in params)
     return over_chunks(batch.n_unique, cfg, axes, body, zeros)
 
 

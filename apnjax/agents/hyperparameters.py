@@ -16,6 +16,8 @@ from apnjax._pytree import pytree_dataclass, static
 from apnjax.agents import rollouts
 
 ROW_UPDATES = ("dense", "deferred", "lazy")
+# What the critic of the auto-resetting algorithms sees: the cell (the paper's) or the position.
+CRITIC_INPUTS = ("cell", "position")
 
 
 @pytree_dataclass
@@ -102,16 +104,25 @@ class VectorisedHyperparameters(Hyperparameters):
         n_envs: auto-resetting episodes run side by side.
         n_steps: steps of each of them per update (the batch is n_envs x n_steps).
         normalize_advantages: standardise the advantages over the batch.
+        critic_input: what the critic sees, one of ``CRITIC_INPUTS``: ``"cell"`` (the
+            paper's: the one-hot cell, as the actor) or ``"position"`` (a departure from the
+            paper: ``networks.PositionCritic``, V interpolated bilinearly between the cells'
+            corners, so that the bootstrap at a batch's end and the baseline tell apart
+            where in a cell a step lands; ``critic_hidden`` is then unused). The policy sees
+            the cell either way; environments that observe a sense vector or have continuous
+            headings keep their own critic.
     """
 
     gae_lambda: Any = 0.9
     n_envs: int = static(default=256)
     n_steps: int = static(default=16)
     normalize_advantages: bool = static(default=False)
+    critic_input: str = static(default="cell")
 
     def __post_init__(self):
         super().__post_init__()
         _checks.in_range("gae_lambda", self.gae_lambda, 0.0, 1.0)
+        _checks.one_of("critic_input", self.critic_input, CRITIC_INPUTS)
         for name in ("n_envs", "n_steps"):
             _checks.integer_at_least(name, getattr(self, name), 1)
 
@@ -130,4 +141,4 @@ class VectorisedHyperparameters(Hyperparameters):
                                            axes, keep_log_probs=self.ratio_clip is not None)
 
 
-__all__ = ["ROW_UPDATES", "Hyperparameters", "VectorisedHyperparameters"]
+__all__ = ["CRITIC_INPUTS", "ROW_UPDATES", "Hyperparameters", "VectorisedHyperparameters"]

@@ -7,7 +7,9 @@ features) and ``bias``, as in ``flax.linen.Dense``) and the same gradients, at a
 the cost. Its input is the integer cell index from ``apnjax.env``.
 
 An environment that observes a sense vector instead (``EnvParams.observation``) gets MLPs of
-it (``SensingActor``, ``SensingCritic``), with the same widths and heads.
+it (``SensingActor``, ``SensingCritic``), with the same widths and heads. A critic may also
+see the continuous position while the actor sees the cell (``PositionCritic``, a departure
+from the paper: ``VectorisedHyperparameters.critic_input``).
 
 Both cell networks are plain flax modules of the cell index; ``n_cells`` only sets the table's
 first dimension, so a module cloned with ``n_cells=m`` runs on a table of m gathered rows
@@ -106,6 +108,47 @@ class Critic(nn.Module):
         return nn.Dense(1, name="value")(x)[..., 0]
 
 
+class PositionCritic(nn.Module):
+    """The value function of the continuous position: bilinear interpolation of a table of
+    node values on the lattice of the cells' corners (tent features, a linear function of its
+    parameters), so that V varies inside a cell where ``Critic`` holds one value per cell.
+
+    Its input is the position scaled to the unit square over the domain (``unit_position``).
+
+    Attributes:
+        resolution: (nx, ny) cells; the lattice has (nx + 1) x (ny + 1) nodes.
+    """
+
+    resolution: tuple[int, int]
+
+    @nn.compact
+    def __call__(self, unit_positions: Array) -> Array:
+        nodes = self.param("nodes", nn.initializers.zeros,
+                           (self.resolution[0] + 1, self.resolution[1] + 1))
+        return bilinear(nodes, unit_positions)
+
+
+def unit_position(positions: Array, env_params: environment.EnvParams) -> Array:
+    """``positions`` (..., 2) scaled to the unit square over the domain (``PositionCritic``'s
+    input)."""
+    domain = jnp.asarray(env_params.domain, jnp.float32)
+    lower, upper = domain[jnp.array([0, 2])], domain[jnp.array([1, 3])]
+    return (positions - lower) / (upper - lower)
+
+
+def bilinear(nodes: Array, unit_positions: Array) -> Array:
+    """Bilinear interpolation of ``nodes`` ((nx + 1, ny + 1) values on a lattice spanning the
+    unit square) at ``unit_positions`` (..., 2); points outside take the nearest edge's
+    value."""
+    cells = jnp.array(nodes.shape, jnp.float32) - 1.0
+    scaled = jnp.clip(unit_positions * cells, 0.0, cells)
+    corner = jnp.minimum(jnp.floor(scaled), cells - 1.0)
+    fx, fy = jnp.moveaxis(scaled - corner, -1, 0)
+    ix, iy = jnp.moveaxis(corner.astype(jnp.int32), -1, 0)
+    return ((1 - fx) * (1 - fy) * nodes[ix, iy] + fx * (1 - fy) * nodes[ix + 1, iy]
+            + (1 - fx) * fy * nodes[ix, iy + 1] + fx * fy * nodes[ix + 1, iy + 1])
+
+
 class SensingActor(nn.Module):
     """The policy of a sense vector (``EnvParams.observation`` beyond the cell): an MLP
     with the actor's hidden widths, observation -> the policy head's output (as ``Actor``).
@@ -142,14 +185,22 @@ class SensingCritic(nn.Module):
 
 
 def make_networks(env_params: environment.EnvParams, actor_hidden: tuple[int, ...],
-                  critic_hidden: int) -> tuple[nn.Module, nn.Module]:
+                  critic_hidden: int, critic_input: str = "cell") -> tuple[nn.Module, nn.Module]:
     """The actor and critic for an environment: of the cell index (the paper's) or, where
-    the environment observes a sense vector, MLPs of it."""
+    the environment observes a sense vector, MLPs of it; with ``critic_input="position"``
+    the critic is a ``PositionCritic`` (``critic_hidden`` is then unused)."""
     outputs = policy_head.output_size(env_params)
     if not env_params.sees_cell:
         return SensingActor(outputs, tuple(actor_hidden)), SensingCritic(critic_hidden)
     actor = Actor(env_params.n_cells, outputs, tuple(actor_hidden))
+    if critic_input == "position":
+        return actor, PositionCritic(tuple(env_params.resolution))
     return actor, Critic(env_params.n_cells, critic_hidden)
+
+
+def has_table(variables) -> bool:
+    """Whether a network's variables hold a cell table (``CellDense``'s ``lookup``)."""
+    return "lookup" in variables["params"]
 
 
 def current_rows(variables, cells: Array) -> tuple[Array, dict]:

@@ -35,6 +35,7 @@ from apnjax.agents.cell_batch import (
     over_chunks,
     row_gradients,
 )
+from apnjax.agents.position_critic import PositionBatch, value_gradient
 from apnjax.agents.row_adam import scale_by_row_adam
 from apnjax.agents.sample_batch import SampleBatch, sample_gradients
 
@@ -81,14 +82,23 @@ def _learning_rates(cfg: TrainConfig) -> tuple[float, float]:
 
 def init_network(module, key: Array, cfg: TrainConfig) -> NetworkState:
     """Initial variables of ``module`` and the optimiser state its ``row_updates`` needs."""
-    return network_state(module.init(key, environment.observation_example(cfg.env)), cfg)
+    example = (jnp.zeros((2,), jnp.float32) if isinstance(module, networks.PositionCritic)
+               else environment.observation_example(cfg.env))
+    return network_state(module.init(key, example), cfg)
+
+
+def _rows(state: NetworkState, cfg: TrainConfig) -> str:
+    """How a network's parameters are optimised: ``cfg``'s row updates where it has a cell
+    table, dense Adam where it has none (a sense-vector MLP, a ``PositionCritic``)."""
+    return cfg.algorithm.row_updates if networks.has_table(state.params) else "dense"
 
 
 def network_state(params, cfg: TrainConfig) -> NetworkState:
-    """``params`` with a fresh optimiser state (zero moments, step 0) of the layout ``cfg`` uses."""
+    """``params`` with a fresh optimiser state (zero moments, step 0) of the layout ``cfg``
+    uses for them (``_rows``)."""
     step = jnp.zeros((), jnp.int32)
     # The state's layout does not depend on the learning rate.
-    if cfg.algorithm.row_updates == "dense":
+    if not networks.has_table(params) or cfg.algorithm.row_updates == "dense":
         return NetworkState(params, _optimizer(1.0, cfg, True).init(params), None, step)
     shared = networks.without_table(params)
     table = networks.table(params)
@@ -109,7 +119,7 @@ def _future_rates(cfg: TrainConfig) -> Array:
 def refresh(state: NetworkState, cfg: TrainConfig) -> NetworkState:
     """The state with its deferred rows' rate table made for ``cfg``'s schedule (a run
     resumed with another length or decay); other row updates: ``state`` itself."""
-    if cfg.algorithm.row_updates != "deferred":
+    if _rows(state, cfg) != "deferred":
         return state
     return state._replace(table_moments=state.table_moments._replace(future=_future_rates(cfg)))
 
@@ -121,7 +131,7 @@ def current(state: NetworkState, learning_rate, cfg: TrainConfig):
     table (``networks.CellDense``) and the trainer's row gathers catch every row they read
     up to the present (the table itself holds each row as of its last visit).
     """
-    if cfg.algorithm.row_updates != "deferred":
+    if _rows(state, cfg) != "deferred":
         return state.params
     moments = state.table_moments
     deferred = {"mu": moments.mu, "nu": moments.nu, "last": moments.last,
@@ -138,7 +148,7 @@ def current_pair(actor: NetworkState, critic: NetworkState, cfg: TrainConfig) ->
 def settle(state: NetworkState, learning_rate, cfg: TrainConfig) -> NetworkState:
     """Deferred rows: every row caught up to the present (its ``params`` are then dense
     Adam's, to save, evaluate or prolong). Other row updates: ``state`` itself."""
-    if cfg.algorithm.row_updates != "deferred":
+    if _rows(state, cfg) != "deferred":
         return state
     moments = state.table_moments
     kernel, mu, nu = row_adam.caught_up(networks.table(state.params), moments.mu, moments.nu,
@@ -220,14 +230,17 @@ def _write_rows(state: NetworkState, visited: Array, held: HeldRows, row_grads: 
                           table_moments=moments)
 
 
-def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: CellBatch,
-             cfg: TrainConfig, axes) -> tuple[NetworkState, NetworkState]:
+def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch, cfg: TrainConfig,
+             axes) -> tuple[NetworkState, NetworkState]:
     """One Adam step of both networks on the batch.
 
     Args:
         nets: the (actor, critic) modules.
         actor, critic: their variables and optimiser states.
-        batch: the samples, summed per cell (or one by one: a ``SampleBatch``).
+        batch: the samples, summed per cell (a ``CellBatch``), one by one (a
+            ``SampleBatch``: networks of a sense vector, continuous headings), or summed
+            per cell for the actor and one by one for a critic of the position (a
+            ``position_critic.PositionBatch``).
         cfg: the configuration (learning rates and their decay, clip, row updates).
         axes: vmap axis names shared by the seeds, or None.
 
@@ -238,19 +251,34 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
     if isinstance(batch, SampleBatch):  # networks of a sense vector: no cell table
         grads = sample_gradients(nets, actor.params, critic.params, batch, cfg)
         return both(lambda s, g, lr: _dense_step(s, g, lr, cfg), (actor, critic), grads, rates)
+    if isinstance(batch, PositionBatch):
+        critic = _dense_step(critic, value_gradient(nets.critic, critic.params, batch.critic),
+                             rates[1], cfg)
+        (actor,) = _cell_step(nets._replace(critic=None), (actor,), rates[:1], batch.actor,
+                              cfg, axes)
+        return actor, critic
+    return _cell_step(nets, (actor, critic), rates, batch, cfg, axes)
+
+
+def _cell_step(nets: Networks, states: tuple, rates: tuple, batch: CellBatch,
+               cfg: TrainConfig, axes) -> tuple:
+    """One Adam step of each network of ``states`` (the actor's, then the cell critic's
+    unless ``nets.critic`` is None) on a batch summed per cell."""
     if cfg.algorithm.row_updates == "dense":
-        grads = cell_gradients(nets, actor.params, critic.params, batch, cfg, axes)
-        return both(lambda s, g, lr: _dense_step(s, g, lr, cfg), (actor, critic), grads, rates)
+        critic_params = states[1].params if len(states) > 1 else None
+        grads = cell_gradients(nets, states[0].params, critic_params, batch, cfg, axes)
+        return both(lambda s, g, lr: _dense_step(s, g, lr, cfg), states, grads, rates)
 
     shared_zeros = tuple(jax.tree.map(jnp.zeros_like, networks.without_table(s.params))
-                         for s in (actor, critic))
+                         for s in states)
+    no_norm = tuple(jnp.float32(0.0) for _ in states)
 
     def gradients(states, i):
-        """(cells of chunk i, their rows as held now, both networks' gradients there)."""
+        """(cells of chunk i, their rows as held now, each network's gradient there)."""
         data = batch_chunk(batch, i, cfg)
         held = both(lambda s, lr: _held_rows(s, data.cells, lr, cfg), states, rates)
-        grads = row_gradients(*both(lambda s, h: networks.with_table(s.params, h.rows),
-                                    states, held), data, nets, cfg)
+        grads = row_gradients(both(lambda s, h: networks.with_table(s.params, h.rows),
+                                   states, held), data, nets, cfg)
         return data.cells, held, grads
 
     def step_rows(states, i, scales):
@@ -266,31 +294,31 @@ def optimise(nets: Networks, actor: NetworkState, critic: NetworkState, batch: C
                     grads)
 
     if cfg.algorithm.max_grad_norm is None:
+        scales = tuple(1.0 for _ in states)
+
         def body(i, carry):
             states, totals = carry
-            states, grads = step_rows(states, i, (1.0, 1.0))
+            states, grads = step_rows(states, i, scales)
             return states, add_shared(totals, grads)
 
-        states, shared = over_chunks(batch.n_unique, cfg, axes, body,
-                                     ((actor, critic), shared_zeros))
-        scales = (1.0, 1.0)
+        states, shared = over_chunks(batch.n_unique, cfg, axes, body, (states, shared_zeros))
     else:
         # The clip needs the global norm before any row moves: a first pass sums the norms.
         def measure(i, carry):
             totals, row_norms = carry
-            _, _, grads = gradients((actor, critic), i)
+            _, _, grads = gradients(states, i)
             row_norms = both(lambda n, g: n + _squared_norm(networks.table(g)), row_norms, grads)
             return add_shared(totals, grads), row_norms
 
         shared, row_norms = over_chunks(batch.n_unique, cfg, axes, measure,
-                                        (shared_zeros, (jnp.float32(0.0), jnp.float32(0.0))))
+                                        (shared_zeros, no_norm))
         scales = both(lambda n, s: _global_norm_scale(n + _squared_norm(s), cfg), row_norms,
                       shared)
 
         def body(i, states):
             return step_rows(states, i, scales)[0]
 
-        states = over_chunks(batch.n_unique, cfg, axes, body, (actor, critic))
+        states = over_chunks(batch.n_unique, cfg, axes, body, states)
 
     def shared_step(state, grads, scale, lr):
         # The clip's scale is the global norm's over rows and shared weights together.

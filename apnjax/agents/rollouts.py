@@ -11,7 +11,7 @@ kept one by one in a ``sample_batch.SampleBatch``.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +19,7 @@ from jax import lax
 
 from apnjax import env as environment
 from apnjax.agents import cell_batch, networks, policy_head, returns, sample_batch
+from apnjax.agents.position_critic import PositionBatch, ValueSamples
 
 if TYPE_CHECKING:  # agents sit below the config layer: they only read its fields
     from apnjax.config import TrainConfig
@@ -243,6 +244,8 @@ class Transitions(NamedTuple):
         returns: the return of the episode that ended here (0 elsewhere).
         lengths: its length (0 elsewhere).
         arrived: whether it ended at the target.
+        positions: (n_steps, n_envs, 2) where the step started, kept for a critic of the
+            position (``critic_input="position"``); None otherwise.
     """
 
     obs: Array
@@ -253,6 +256,7 @@ class Transitions(NamedTuple):
     returns: Array
     lengths: Array
     arrived: Array
+    positions: Any = None
 
 
 def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
@@ -263,6 +267,7 @@ def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
         (the pool after the last step, the ``Transitions``).
     """
     env_params, n_envs, n_steps = cfg.env, cfg.algorithm.n_envs, cfg.algorithm.n_steps
+    keep_positions = cfg.critic_input == "position"
     step = jax.vmap(environment.step, in_axes=(_env_key_axis(env_params), 0, 0, None))
     if env_params.sees_cell and n_envs * n_steps >= env_params.n_cells:
         # More forward passes than cells: evaluate the policy of every cell once (the
@@ -284,7 +289,8 @@ def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
         episode_return = pool.episode_return + reward
         record = Transitions(pool.obs, action, log_prob, reward, done,
                               jnp.where(done, episode_return, 0.0),
-                              jnp.where(done, state.step, 0), done & info["arrived"])
+                              jnp.where(done, state.step, 0), done & info["arrived"],
+                              pool.state.position if keep_positions else None)
         start_obs, start_state = _episode_starts(jax.random.fold_in(step_key, 1), cfg, n_envs)
         obs, state = environment.auto_reset(done, (start_obs, start_state), (obs, state))
         pool = EnvPool(state, obs, jnp.where(done, 0.0, episode_return))
@@ -294,8 +300,8 @@ def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
 
 
 def gae_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, critic_params,
-              cfg: TrainConfig, axes=None,
-              keep_log_probs: bool = True) -> cell_batch.CellBatch:
+              cfg: TrainConfig, axes=None, keep_log_probs: bool = True,
+              last_positions: Array | None = None):
     """GAE advantages and value targets, summed per cell (with the rollout's
     log-probabilities if ``keep_log_probs``: PPO's ratio needs them).
 
@@ -304,34 +310,54 @@ def gae_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, crit
     Args:
         trans: the rollout.
         last_obs: (n_envs,) the cells after its last step (for bootstrapping).
-        critic, critic_params: the value network (evaluated on the distinct cells only).
+        critic, critic_params: the value network (evaluated on the distinct cells only, or
+            at the positions for a critic of the position).
         cfg: the configuration.
         axes: vmap axis names shared by the seeds, or None.
+        keep_log_probs: keep the rollout's log-probabilities (PPO).
+        last_positions: (n_envs, 2) the positions after the last step (a critic of the
+            position bootstraps from them).
 
     Returns:
-        The ``cell_batch.CellBatch``.
+        The ``cell_batch.CellBatch`` (a ``sample_batch.SampleBatch`` for a sense vector or
+        continuous headings; a ``position_critic.PositionBatch`` for a critic of the
+        position).
     """
+    by_position = cfg.critic_input == "position"
     observed = jnp.concatenate([trans.obs, last_obs[None]])
-    if not cfg.env.sees_cell:
+    if by_position:
+        positions = networks.unit_position(
+            jnp.concatenate([trans.positions, last_positions[None]]), cfg.env)
+        values = critic.apply(critic_params, positions)
+        index = cell_batch.index_cells(trans.obs, jnp.ones(trans.obs.shape, bool), cfg)
+    elif not cfg.env.sees_cell:
         values = critic.apply(critic_params, observed)
     else:
         index = cell_batch.index_cells(observed, jnp.ones(observed.shape, bool), cfg)
         values = cell_batch.cell_values(critic, critic_params, index, cfg, axes)[index.inverse]
+        index = index._replace(inverse=index.inverse[:-1])
     advantages, targets = returns.gae(trans.rewards, values[:-1], values[1:], trans.dones,
                                       cfg.algorithm.discount, cfg.algorithm.gae_lambda)
     if cfg.algorithm.normalize_advantages:
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
     weight = jnp.full(advantages.shape, 1.0 / advantages.size)
+    old_log_prob = trans.log_probs if keep_log_probs else None
     if sample_batch.per_sample(cfg.env):
         return sample_batch.SampleBatch(
             obs=trans.obs.reshape((-1, *trans.obs.shape[2:])), actions=trans.actions.reshape(-1),
             weight=weight.reshape(-1), advantages=advantages.reshape(-1),
             targets=targets.reshape(-1),
-            old_log_prob=trans.log_probs.reshape(-1) if keep_log_probs else None)
-    return cell_batch.aggregate(index._replace(inverse=index.inverse[:-1]), trans.actions,
-                           jnp.ones(advantages.shape, bool), weight, advantages, weight,
-                           targets, trans.log_probs if keep_log_probs else None,
-                           cfg.env.n_headings)
+            old_log_prob=None if old_log_prob is None else old_log_prob.reshape(-1))
+    every = jnp.ones(advantages.shape, bool)
+    if by_position:
+        # The cell batch trains the actor alone: its value weights are zero.
+        actor = cell_batch.aggregate(index, trans.actions, every, weight, advantages,
+                                     jnp.zeros_like(weight), targets, old_log_prob,
+                                     cfg.env.n_headings)
+        return PositionBatch(actor, ValueSamples(positions[:-1].reshape(-1, 2),
+                                                 targets.reshape(-1), weight.reshape(-1)))
+    return cell_batch.aggregate(index, trans.actions, every, weight, advantages, weight,
+                                targets, old_log_prob, cfg.env.n_headings)
 
 
 def collect_step_batch(key: Array, pool: EnvPool, nets: cell_batch.Networks, actor_params,
@@ -342,7 +368,8 @@ def collect_step_batch(key: Array, pool: EnvPool, nets: cell_batch.Networks, act
         (``cell_batch.CellBatch``, the pool after the last step, ``UpdateStats``).
     """
     pool, trans = collect_steps(key, pool, nets.actor, actor_params, cfg)
-    batch = gae_batch(trans, pool.obs, nets.critic, critic_params, cfg, axes, keep_log_probs)
+    batch = gae_batch(trans, pool.obs, nets.critic, critic_params, cfg, axes, keep_log_probs,
+                      pool.state.position)
     samples = jnp.int32(trans.obs.size)
     stats = UpdateStats(
         episodes=jnp.sum(trans.dones), return_sum=jnp.sum(trans.returns),
