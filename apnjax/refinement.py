@@ -8,7 +8,7 @@ the coarser one. Both networks begin with a row-lookup table (one row per cell, 
 the row of the coarse cell that holds it, and the fine networks compute at first exactly the
 coarse policy and values. The remaining weights are copied; the Adam moments start afresh.
 A critic of the position (``critic_input="position"``) is prolonged by interpolation: its
-fine nodes take the coarse critic's bilinear values there, which is again the same function.
+fine nodes' rows are the coarse rows interpolated there, which is again the same function.
 
     coarse = apnjax.train(config.fast(env), seeds=20)
     fine = apnjax.refine(coarse, factor=2)       # half the step, half the cell width
@@ -94,24 +94,29 @@ def prolong(variables, parents) -> dict:
     return networks.with_table(variables, kernel)
 
 
-def prolong_nodes(variables, resolution: tuple[int, int]) -> dict:
-    """A ``PositionCritic``'s variables on the lattice of ``resolution`` cells: each node
-    takes the coarse critic's value at its place (exact wherever the lattices nest: a
-    bilinear function on a coarse cell is bilinear on each fine cell inside it). Leading
-    batch axes (seeds) are kept."""
-    nodes = variables["params"]["nodes"]
-    axes = [jnp.linspace(0.0, 1.0, n + 1) for n in resolution]
-    places = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
-    interpolate = functools.partial(networks.bilinear, unit_positions=places)
-    for _ in range(nodes.ndim - 2):
+def prolong_nodes(variables, coarse: tuple[int, int], fine: tuple[int, int]) -> dict:
+    """A ``PositionCritic``'s variables moved from the lattice of ``coarse`` cells to that of
+    ``fine`` cells: each fine node's row is the coarse rows' bilinear interpolation at its
+    place, so the fine critic is the coarse one (exactly where the lattices nest: a bilinear
+    function on a coarse cell is bilinear on each fine cell inside it). Leading batch axes
+    (seeds) are kept."""
+    rows = variables["params"]["nodes"]  # (..., (nx + 1) (ny + 1), hidden)
+    axes = [jnp.linspace(0.0, 1.0, n + 1) for n in fine]
+    places = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+
+    def fine_rows(rows):
+        return networks.bilinear(rows.reshape(coarse[0] + 1, coarse[1] + 1, -1), places)
+
+    interpolate = fine_rows
+    for _ in range(rows.ndim - 2):
         interpolate = jax.vmap(interpolate)
-    return {**variables, "params": {**variables["params"], "nodes": interpolate(nodes)}}
+    return {**variables, "params": {**variables["params"], "nodes": interpolate(rows)}}
 
 
 def _refined_config(cfg: TrainConfig, factor: int, n_updates, same_horizon: bool,
                     cells: bool, changes: dict):
     algorithm = cfg.algorithm
-    if algorithm.critic_hidden is None and cfg.critic_input == "cell":
+    if algorithm.critic_hidden is None:
         raise ValueError(
             "refine needs a critic of fixed width (critic_hidden); the paper's critic is as wide "
             "as the grid has cells, so its weights do not carry over to a finer grid"
@@ -179,7 +184,8 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
     elif networks.has_table(coarse_critic):
         critic = fine_state(prolong(coarse_critic, parents))
     else:
-        critic = fine_state(prolong_nodes(coarse_critic, cfg.env.resolution))
+        critic = fine_state(prolong_nodes(coarse_critic, result.config.env.resolution,
+                                          cfg.env.resolution))
     # A fresh copy laid over the mesh: the chunks donate their input, and the shared weights
     # must not be taken from the coarse result.
     runner = sharding.distribute(fresh._replace(actor=actor, critic=critic), mesh)

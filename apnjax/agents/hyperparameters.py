@@ -106,10 +106,10 @@ class VectorisedHyperparameters(Hyperparameters):
         normalize_advantages: standardise the advantages over the batch.
         critic_input: what the critic sees, one of ``CRITIC_INPUTS``: ``"cell"`` (the
             paper's: the one-hot cell, as the actor) or ``"position"`` (a departure from the
-            paper: ``networks.PositionCritic``, V interpolated bilinearly between the cells'
-            corners, so that the bootstrap at a batch's end and the baseline tell apart
-            where in a cell a step lands; ``critic_hidden`` is then unused). The policy sees
-            the cell either way; environments that observe a sense vector or have continuous
+            paper: ``networks.PositionCritic``, the critic's first-layer rows interpolated
+            bilinearly between the cells' corners, so that the bootstrap at a batch's end
+            and the baseline tell apart where in a cell a step lands). The policy sees the
+            cell either way; environments that observe a sense vector or have continuous
             headings keep their own critic.
     """
 

@@ -109,23 +109,30 @@ class Critic(nn.Module):
 
 
 class PositionCritic(nn.Module):
-    """The value function of the continuous position: bilinear interpolation of a table of
-    node values on the lattice of the cells' corners (tent features, a linear function of its
-    parameters), so that V varies inside a cell where ``Critic`` holds one value per cell.
+    """The value function of the continuous position: ``Critic`` with its cell table replaced
+    by rows at the cells' corners, interpolated bilinearly (tent features), then ReLU and a
+    linear output. At a cell's centre it is a cell critic of the four corner rows' mean; in
+    between, V varies inside the cell, where ``Critic`` holds one value per cell.
 
     Its input is the position scaled to the unit square over the domain (``unit_position``).
 
     Attributes:
         resolution: (nx, ny) cells; the lattice has (nx + 1) x (ny + 1) nodes.
+        hidden: width of the hidden layer (the rows' length).
     """
 
     resolution: tuple[int, int]
+    hidden: int
 
     @nn.compact
     def __call__(self, unit_positions: Array) -> Array:
-        nodes = self.param("nodes", nn.initializers.zeros,
-                           (self.resolution[0] + 1, self.resolution[1] + 1))
-        return bilinear(nodes, unit_positions)
+        shape = (self.resolution[0] + 1, self.resolution[1] + 1)
+        # As CellDense's table: lecun_normal sees fan_in = the number of rows.
+        nodes = self.param("nodes", nn.initializers.lecun_normal(),
+                           (shape[0] * shape[1], self.hidden))
+        bias = self.param("bias", nn.initializers.zeros, (self.hidden,))
+        x = nn.relu(bilinear(nodes.reshape(*shape, self.hidden), unit_positions) + bias)
+        return nn.Dense(1, name="value")(x)[..., 0]
 
 
 def unit_position(positions: Array, env_params: environment.EnvParams) -> Array:
@@ -137,13 +144,14 @@ def unit_position(positions: Array, env_params: environment.EnvParams) -> Array:
 
 
 def bilinear(nodes: Array, unit_positions: Array) -> Array:
-    """Bilinear interpolation of ``nodes`` ((nx + 1, ny + 1) values on a lattice spanning the
-    unit square) at ``unit_positions`` (..., 2); points outside take the nearest edge's
-    value."""
-    cells = jnp.array(nodes.shape, jnp.float32) - 1.0
+    """Bilinear interpolation of ``nodes`` ((nx + 1, ny + 1, *features) values on a lattice
+    spanning the unit square) at ``unit_positions`` (..., 2): shape (..., *features); points
+    outside take the nearest edge's value."""
+    cells = jnp.array(nodes.shape[:2], jnp.float32) - 1.0
     scaled = jnp.clip(unit_positions * cells, 0.0, cells)
     corner = jnp.minimum(jnp.floor(scaled), cells - 1.0)
-    fx, fy = jnp.moveaxis(scaled - corner, -1, 0)
+    features = (None,) * (nodes.ndim - 2)
+    fx, fy = (f[(..., *features)] for f in jnp.moveaxis(scaled - corner, -1, 0))
     ix, iy = jnp.moveaxis(corner.astype(jnp.int32), -1, 0)
     return ((1 - fx) * (1 - fy) * nodes[ix, iy] + fx * (1 - fy) * nodes[ix + 1, iy]
             + (1 - fx) * fy * nodes[ix, iy + 1] + fx * fy * nodes[ix + 1, iy + 1])
@@ -188,13 +196,13 @@ def make_networks(env_params: environment.EnvParams, actor_hidden: tuple[int, ..
                   critic_hidden: int, critic_input: str = "cell") -> tuple[nn.Module, nn.Module]:
     """The actor and critic for an environment: of the cell index (the paper's) or, where
     the environment observes a sense vector, MLPs of it; with ``critic_input="position"``
-    the critic is a ``PositionCritic`` (``critic_hidden`` is then unused)."""
+    the critic is a ``PositionCritic`` of ``critic_hidden`` units."""
     outputs = policy_head.output_size(env_params)
     if not env_params.sees_cell:
         return SensingActor(outputs, tuple(actor_hidden)), SensingCritic(critic_hidden)
     actor = Actor(env_params.n_cells, outputs, tuple(actor_hidden))
     if critic_input == "position":
-        return actor, PositionCritic(tuple(env_params.resolution))
+        return actor, PositionCritic(tuple(env_params.resolution), critic_hidden)
     return actor, Critic(env_params.n_cells, critic_hidden)
 
 
