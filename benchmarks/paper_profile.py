@@ -41,7 +41,7 @@ from apnjax.agents.hyperparameters import ROW_UPDATES
 _SEED = ("seed",)
 
 
-RECIPES = ("paper", "fast")
+RECIPES = tuple(config.RECIPES)
 # The paper's networks: actor 250-50, a critic of one hidden unit per cell.
 PAPER_NETWORKS = dict(actor_hidden=(250, 50), critic_hidden=None)
 

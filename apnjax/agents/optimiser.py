@@ -87,10 +87,10 @@ def init_network(module, key: Array, cfg: TrainConfig) -> NetworkState:
     return network_state(module.init(key, example), cfg)
 
 
-def _rows(state: NetworkState, cfg: TrainConfig) -> str:
+def _rows(params, cfg: TrainConfig) -> str:
     """How a network's parameters are optimised: ``cfg``'s row updates where it has a cell
     table, dense Adam where it has none (a sense-vector MLP, a ``PositionCritic``)."""
-    return cfg.algorithm.row_updates if networks.has_table(state.params) else "dense"
+    return cfg.algorithm.row_updates if networks.has_table(params) else "dense"
 
 
 def network_state(params, cfg: TrainConfig) -> NetworkState:
@@ -98,11 +98,12 @@ def network_state(params, cfg: TrainConfig) -> NetworkState:
     uses for them (``_rows``)."""
     step = jnp.zeros((), jnp.int32)
     # The state's layout does not depend on the learning rate.
-    if not networks.has_table(params) or cfg.algorithm.row_updates == "dense":
+    rows = _rows(params, cfg)
+    if rows == "dense":
         return NetworkState(params, _optimizer(1.0, cfg, True).init(params), None, step)
     shared = networks.without_table(params)
     table = networks.table(params)
-    if cfg.algorithm.row_updates == "lazy":
+    if rows == "lazy":
         moments = scale_by_row_adam().init(table)
     else:
         moments = row_adam.DeferredRowAdamState(
@@ -119,7 +120,7 @@ def _future_rates(cfg: TrainConfig) -> Array:
 def refresh(state: NetworkState, cfg: TrainConfig) -> NetworkState:
     """The state with its deferred rows' rate table made for ``cfg``'s schedule (a run
     resumed with another length or decay); other row updates: ``state`` itself."""
-    if _rows(state, cfg) != "deferred":
+    if _rows(state.params, cfg) != "deferred":
         return state
     return state._replace(table_moments=state.table_moments._replace(future=_future_rates(cfg)))
 
@@ -131,7 +132,7 @@ def current(state: NetworkState, learning_rate, cfg: TrainConfig):
     table (``networks.CellDense``) and the trainer's row gathers catch every row they read
     up to the present (the table itself holds each row as of its last visit).
     """
-    if _rows(state, cfg) != "deferred":
+    if _rows(state.params, cfg) != "deferred":
         return state.params
     moments = state.table_moments
     deferred = {"mu": moments.mu, "nu": moments.nu, "last": moments.last,
@@ -148,7 +149,7 @@ def current_pair(actor: NetworkState, critic: NetworkState, cfg: TrainConfig) ->
 def settle(state: NetworkState, learning_rate, cfg: TrainConfig) -> NetworkState:
     """Deferred rows: every row caught up to the present (its ``params`` are then dense
     Adam's, to save, evaluate or prolong). Other row updates: ``state`` itself."""
-    if _rows(state, cfg) != "deferred":
+    if _rows(state.params, cfg) != "deferred":
         return state
     moments = state.table_moments
     kernel, mu, nu = row_adam.caught_up(networks.table(state.params), moments.mu, moments.nu,
