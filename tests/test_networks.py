@@ -124,3 +124,15 @@ def test_make_networks_uses_the_environment_sizes():
     assert logits.shape == (15, 7)
     values = critic.apply(critic.init(jax.random.key(0), jnp.int32(0)), jnp.arange(15))
     assert values.shape == (15,)
+
+
+@pytest.mark.parametrize("which", ["actor", "critic"])
+def test_all_rows_in_order_equals_the_lookup_of_every_cell(which):
+    # cells=None (the trainer's chunk loss) must be the lookup of 0..n-1 without its gather.
+    module = (networks.Actor(N_CELLS, n_outputs=6, hidden=(8, 4)) if which == "actor"
+              else networks.Critic(N_CELLS, hidden=7))
+    variables = _randomised(module.init(jax.random.key(0), jnp.int32(0)), jax.random.key(5))
+    every = jnp.arange(N_CELLS)
+    np.testing.assert_array_equal(module.apply(variables, None), module.apply(variables, every))
+    _assert_trees_close(jax.grad(lambda v: jnp.sum(jnp.sin(module.apply(v, None))))(variables),
+                        jax.grad(lambda v: jnp.sum(jnp.sin(module.apply(v, every))))(variables))

@@ -127,8 +127,7 @@ def cell_values(critic: networks.Critic, variables, index: CellIndex, cfg: Train
 
     def body(i, values):
         cells = _chunk_of(index.cells, i, chunk)
-        chunk_values = on_rows.apply(_gather(variables, cells, cfg.env.n_cells),
-                                     jnp.arange(chunk))
+        chunk_values = on_rows.apply(_gather(variables, cells, cfg.env.n_cells), None)
         return lax.dynamic_update_slice_in_dim(values, chunk_values, i * chunk, 0)
 
     return over_chunks(index.n_unique, cfg, axes, body, jnp.zeros(index.cells.shape))
@@ -195,11 +194,11 @@ def _chunk_loss(actor_rows, critic_rows, data: CellBatch, nets: Networks,
     if data.baseline_weight is not None and nets.critic is None:
         raise ValueError("a batch whose baseline is pending (Monte-Carlo returns) needs the "
                          "cell critic")
-    cells = jnp.arange(data.cells.shape[0])
-    log_probs = jax.nn.log_softmax(nets.actor.apply(actor_rows, cells))
+    # The restricted networks' tables hold the chunk's rows in order: apply them to all.
+    log_probs = jax.nn.log_softmax(nets.actor.apply(actor_rows, None))
     weighted_advantage = data.advantage_pos + data.advantage_neg
     if nets.critic is not None:
-        values = nets.critic.apply(critic_rows, cells)
+        values = nets.critic.apply(critic_rows, None)
     if data.baseline_weight is not None:
         # The critic as it stood before this update: its rows are not yet written.
         weighted_advantage -= lax.stop_gradient(values)[:, None] * data.baseline_weight

@@ -40,13 +40,20 @@ class CellDense(nn.Module):
     features: int
 
     @nn.compact
-    def __call__(self, cells: Array) -> Array:
+    def __call__(self, cells: Array | None) -> Array:
+        """The rows of ``cells`` plus the bias; ``cells=None``: of every row in order (the
+        whole table: the trainer's tables of a chunk's gathered rows, without a gather
+        by ``arange`` whose gradient XLA computes as a scatter-add)."""
         # Same initialisers as nn.Dense: lecun_normal sees fan_in = n_cells, as a dense layer
         # on the one-hot input would.
         kernel = self.param("kernel", nn.initializers.lecun_normal(),
                             (self.n_cells, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        rows = jnp.take(kernel, cells, axis=0)
+        if cells is None:
+            cells = jnp.arange(self.n_cells)
+            rows = kernel
+        else:
+            rows = jnp.take(kernel, cells, axis=0)
         if self.has_variable("deferred", "mu"):
             deferred = {name: self.get_variable("deferred", name) for name in DEFERRED}
             rows = deferred_rows(rows, cells, deferred)
@@ -83,7 +90,7 @@ class Actor(nn.Module):
     hidden: tuple[int, ...] = (250, 50)
 
     @nn.compact
-    def __call__(self, cells: Array) -> Array:
+    def __call__(self, cells: Array | None) -> Array:
         x = nn.relu(CellDense(self.n_cells, self.hidden[0], name="lookup")(cells))
         for index, width in enumerate(self.hidden[1:], start=1):
             x = nn.relu(nn.Dense(width, name=f"hidden_{index}")(x))
@@ -103,7 +110,7 @@ class Critic(nn.Module):
     hidden: int
 
     @nn.compact
-    def __call__(self, cells: Array) -> Array:
+    def __call__(self, cells: Array | None) -> Array:
         x = nn.relu(CellDense(self.n_cells, self.hidden, name="lookup")(cells))
         return nn.Dense(1, name="value")(x)[..., 0]
 

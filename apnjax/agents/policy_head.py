@@ -62,14 +62,29 @@ def distribution(outputs: Array, env_params) -> Array:
 
 def sample(key: Array, dist: Array, env_params) -> tuple[Array, Array]:
     """One action per row of ``dist`` and its log-probability."""
+    return sample_with(draw(key, dist.shape[:-1], env_params), dist, env_params)
+
+
+def draw(key: Array, rows: tuple[int, ...], env_params) -> Array:
+    """The random numbers ``sample`` reads for distributions of batch shape ``rows``
+    (``dist.shape[:-1]``): a standard normal per row (continuous headings, shape ``rows``) or
+    a uniform per row (discrete, shape ``rows + (1,)``). Drawn apart from their use, so that
+    a rollout can draw a whole window's at once (``sample_with``)."""
+    rows = tuple(rows)
+    if env_params.continuous_headings:
+        return jax.random.normal(key, rows)
+    return jax.random.uniform(key, rows + (1,))
+
+
+def sample_with(noise: Array, dist: Array, env_params) -> tuple[Array, Array]:
+    """``sample`` with its random numbers given (``draw``'s)."""
     if env_params.continuous_headings:
         mean, log_std = dist[..., 0], dist[..., 1]
-        noise = jax.random.normal(key, mean.shape)
         action = mean + jnp.exp(log_std) * noise
         return action, _gaussian_log_prob(noise, log_std)
     # By inverse CDF: one uniform per row.
     cumulative = jnp.cumsum(jnp.exp(dist), axis=-1)
-    uniform = jax.random.uniform(key, dist.shape[:-1] + (1,)) * cumulative[..., -1:]
+    uniform = noise * cumulative[..., -1:]
     action = jnp.minimum(jnp.sum(cumulative < uniform, axis=-1), dist.shape[-1] - 1)
     log_prob = jnp.take_along_axis(dist, action[..., None], -1)[..., 0]
     return action.astype(jnp.int32), log_prob
@@ -125,5 +140,5 @@ def _gaussian_log_prob(standardised: Array, log_std: Array) -> Array:
     return -0.5 * standardised**2 - log_std - 0.5 * math.log(2.0 * math.pi)
 
 
-__all__ = ["GREEDY_RULES", "MIN_LOG_STD", "distribution", "entropy", "greedy", "log_prob",
-           "output_size", "sample"]
+__all__ = ["GREEDY_RULES", "MIN_LOG_STD", "distribution", "draw", "entropy", "greedy",
+           "log_prob", "output_size", "sample", "sample_with"]

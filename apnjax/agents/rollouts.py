@@ -281,22 +281,31 @@ def collect_steps(key: Array, pool: EnvPool, actor: networks.Actor, params,
         def policy(obs):
             return policy_head.distribution(actor.apply(params, obs), env_params)
 
-    def one_step(pool, step_key):
-        action, log_prob = policy_head.sample(step_key, policy(pool.obs), env_params)
+    def one_step(pool, drawn):
+        noise, env_keys, (start_obs, start_state) = drawn
+        action, log_prob = policy_head.sample_with(noise, policy(pool.obs), env_params)
         obs, state, reward, terminated, truncated, info = step(
-            _env_keys(step_key, n_envs, env_params), pool.state, action, env_params)
+            env_keys, pool.state, action, env_params)
         done = terminated | truncated
         episode_return = pool.episode_return + reward
         record = Transitions(pool.obs, action, log_prob, reward, done,
                               jnp.where(done, episode_return, 0.0),
                               jnp.where(done, state.step, 0), done & info["arrived"],
                               pool.state.position if keep_positions else None)
-        start_obs, start_state = _episode_starts(jax.random.fold_in(step_key, 1), cfg, n_envs)
         obs, state = environment.auto_reset(done, (start_obs, start_state), (obs, state))
         pool = EnvPool(state, obs, jnp.where(done, 0.0, episode_return))
         return pool, record
 
-    return lax.scan(one_step, pool, jax.random.split(key, n_steps))
+    def window(step_key):
+        """What step ``step_key`` draws: the actions' random numbers, the env steps' keys and
+        the starts of the episodes that end there. Drawn for the whole window at once before
+        the scan (the same numbers as drawn step by step): one batched PRNG call each instead
+        of one per step, whose loops of small kernels dominated the cost of long windows."""
+        return (policy_head.draw(step_key, (n_envs,), env_params),
+                _env_keys(step_key, n_envs, env_params),
+                _episode_starts(jax.random.fold_in(step_key, 1), cfg, n_envs))
+
+    return lax.scan(one_step, pool, jax.vmap(window)(jax.random.split(key, n_steps)))
 
 
 def gae_batch(trans: Transitions, last_obs: Array, critic: networks.Critic, critic_params,
