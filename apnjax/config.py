@@ -38,6 +38,7 @@ from apnjax.env import EnvParams
 from apnjax.presets import Preset
 
 ALGORITHMS = (EpisodicA2C, A2C, PPO)
+SEED_OPTIMISERS = ("auto", "vmap", "loop")
 
 # Environment leaves that ``replace`` (and so ``apnjax.sweep``) accepts by name.
 ENV_SWEEPABLE = ("reward_goal", "boundary_penalty_multiplier", "timeout_penalty_multiplier")
@@ -61,6 +62,12 @@ class TrainConfig:
             keeps, ``apnjax.evaluate``) reads a heading from each cell's policy, one of
             ``GREEDY_RULES``: ``"mode"``, the most probable heading (the paper recipe's), or
             ``"mean"``, the heading nearest the policy's mean direction.
+        seed_optimiser: how ``train`` runs the optimiser over its seeds, one of
+            ``SEED_OPTIMISERS``: ``"vmap"``, all seeds together, each running as many
+            chunks of distinct cells as the seed that visited the most; ``"loop"``, seed
+            after seed, each over its own chunks (``optimiser.optimise_seed_after_seed``;
+            cell tables optimised by rows only); ``"auto"`` (default), the loop where it
+            applies on a single device. The same steps either way, up to rounding.
     """
 
     env: EnvParams
@@ -68,6 +75,7 @@ class TrainConfig:
     n_updates: int = static(default=26_000)
     curve_every: int = static(default=100)
     greedy: str = static(default="mode")
+    seed_optimiser: str = static(default="auto")
 
     def __post_init__(self):
         if not isinstance(self.env, EnvParams):
@@ -79,6 +87,7 @@ class TrainConfig:
         for name in ("n_updates", "curve_every"):
             _checks.integer_at_least(name, getattr(self, name), 1)
         _checks.one_of("greedy", self.greedy, GREEDY_RULES)
+        _checks.one_of("seed_optimiser", self.seed_optimiser, SEED_OPTIMISERS)
         if per_sample(self.env):
             what = ("continuous headings (env.n_headings=None)" if self.env.sees_cell else
                     f"env.observation={self.env.observation!r} (a sense vector)")
@@ -99,6 +108,13 @@ class TrainConfig:
                 "critic_input='position' gives a critic of the position to a policy of the "
                 "cell over discrete headings; this environment's batches are kept sample by "
                 "sample (a sense vector or continuous headings): use critic_input='cell'"
+            )
+        if self.seed_optimiser == "loop" and (self.algorithm.row_updates == "dense"
+                                              or self.critic_input != "cell"):
+            raise ValueError(
+                "seed_optimiser='loop' optimises the visited rows of both networks' cell "
+                f"tables; this config has row_updates={self.algorithm.row_updates!r} and "
+                f"critic_input={self.critic_input!r}: use 'vmap' or 'auto'"
             )
         if self.n_updates % self.curve_every:
             raise ValueError(
@@ -306,5 +322,6 @@ def replace(config: TrainConfig, **changes: Any) -> TrainConfig:
 
 
 __all__ = ["ALGORITHMS", "ENV_SWEEPABLE", "FAST_CELL_ACTOR", "GREEDY_RULES", "RECIPES",
+           "SEED_OPTIMISERS",
            "TrainConfig", "as_config", "fast", "paper", "recipe", "recipe_named", "replace",
            "sweepable"]

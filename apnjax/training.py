@@ -22,7 +22,9 @@ How an update works (every algorithm), module by module:
 
 Under ``train``/``sweep`` the loops whose length depends on the data (episode collection,
 chunks of distinct cells) run for the longest seed, with the others idle, so no seed pays for
-masking the whole parameter table at every iteration.
+masking the whole parameter table at every iteration. Where the tables' rows are wide,
+``train`` runs the optimiser seed after seed instead (``TrainConfig.seed_optimiser``), each
+seed over its own chunks only: the rollouts stay vmapped.
 """
 
 from __future__ import annotations
@@ -213,21 +215,45 @@ def _keep_best(best: BestGreedy | None, params, greedy: environment.Trajectory,
                       pick(update, best.update))
 
 
-def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
+def _collect(runner: RunnerState, cfg: TrainConfig, axes):
+    """(the next key, the batch, the pool, the stats) of one update's rollouts."""
     nets = cell_batch.networks_for(cfg)
     key, rollout_key = jax.random.split(runner.key)
     batch, pool, stats = cfg.algorithm.collect(
         rollout_key, runner.pool, nets, *optimiser.current_pair(runner.actor, runner.critic, cfg),
         cfg, axes)
-    actor, critic = runner.actor, runner.critic
-    for _ in range(cfg.algorithm.epochs):
-        actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, axes)
-    runner = RunnerState(
+    return key, batch, pool, stats
+
+
+def _advanced(runner: RunnerState, key: Array, pool, stats: UpdateStats, actor,
+              critic) -> RunnerState:
+    """The runner after an update that took ``stats`` and optimised to ``actor, critic``."""
+    return RunnerState(
         actor, critic, pool, key, runner.update + 1, runner.episodes + stats.episodes,
         runner.agent_steps + stats.live_steps, runner.simulated_steps + stats.simulated_steps,
         runner.best,
     )
-    return runner, stats
+
+
+def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
+    nets = cell_batch.networks_for(cfg)
+    key, batch, pool, stats = _collect(runner, cfg, axes)
+    actor, critic = runner.actor, runner.critic
+    for _ in range(cfg.algorithm.epochs):
+        actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, axes)
+    return _advanced(runner, key, pool, stats, actor, critic), stats
+
+
+def _update_seed_after_seed(runners: RunnerState,
+                            cfg: TrainConfig) -> tuple[RunnerState, UpdateStats]:
+    """``_update`` of every seed: the rollouts vmapped, the optimiser seed after seed."""
+    nets = cell_batch.networks_for(cfg)
+    key, batch, pool, stats = jax.vmap(functools.partial(_collect, axes=(_SEED,)),
+                                       in_axes=(0, None), axis_name=_SEED)(runners, cfg)
+    actor, critic = runners.actor, runners.critic
+    for _ in range(cfg.algorithm.epochs):
+        actor, critic = optimiser.optimise_seed_after_seed(nets, actor, critic, batch, cfg)
+    return _advanced(runners, key, pool, stats, actor, critic), stats
 
 
 def _greedy(runner: RunnerState, cfg: TrainConfig) -> environment.Trajectory:
@@ -235,11 +261,13 @@ def _greedy(runner: RunnerState, cfg: TrainConfig) -> environment.Trajectory:
                                    cfg.env, rule=cfg.greedy)
 
 
-def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):
-    """``n_updates`` updates, then one curve point and the greedy trajectory."""
-    runner = runner._replace(actor=optimiser.refresh(runner.actor, cfg),
-                             critic=optimiser.refresh(runner.critic, cfg))
-    runner, stats = lax.scan(lambda r, _: _update(r, cfg, axes), runner, None, length=n_updates)
+def _begun(runner: RunnerState, cfg: TrainConfig) -> RunnerState:
+    return runner._replace(actor=optimiser.refresh(runner.actor, cfg),
+                           critic=optimiser.refresh(runner.critic, cfg))
+
+
+def _ended(runner: RunnerState, stats: UpdateStats, cfg: TrainConfig):
+    """(runner, curve point, greedy trajectory) after a chunk of updates that took ``stats``."""
     # Deferred rows are caught up here, so that what a chunk returns holds dense Adam's rows.
     actor, critic = optimiser.settle_pair(runner.actor, runner.critic, cfg)
     runner = runner._replace(actor=actor, critic=critic)
@@ -262,6 +290,13 @@ def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):
         greedy_time=greedy.arrival_time,
     )
     return runner, point, greedy
+
+
+def _run(runner: RunnerState, cfg: TrainConfig, n_updates: int, axes):
+    """``n_updates`` updates, then one curve point and the greedy trajectory."""
+    runner, stats = lax.scan(lambda r, _: _update(r, cfg, axes), _begun(runner, cfg), None,
+                             length=n_updates)
+    return _ended(runner, stats, cfg)
 
 
 def make_train(config):
@@ -307,12 +342,39 @@ def _init_seeds(keys: Array, cfg: TrainConfig, mesh) -> RunnerState:
     return sharding.per_device(local, mesh, keys, cfg)
 
 
+# Where the optimiser runs seed after seed by default: a table row at least this wide. Each
+# seed's loop then runs its own chunks only, while vmapped seeds run as many as the widest
+# seed; narrower rows leave the loop's fixed cost per chunk to dominate. Measured with 20
+# seeds on linear-I, fast recipe (BENCHMARKS.md, "The optimiser seed after seed"): rows of
+# 256 or 512 floats ran 0.7-0.8x as fast in the loop, rows of 1,024 or 2,809 1.4-1.6x.
+_LOOP_WIDTH = 1024
+
+
+def _seed_after_seed(runner: RunnerState, cfg: TrainConfig, mesh) -> bool:
+    """Whether the optimiser runs seed after seed (``optimiser.optimise_seed_after_seed``):
+    ``cfg.seed_optimiser``, where ``"auto"`` takes the loop on one device for cell tables
+    optimised by rows with a row of at least ``_LOOP_WIDTH`` floats."""
+    if cfg.seed_optimiser != "auto":
+        return cfg.seed_optimiser == "loop"
+    tables = (runner.actor.params, runner.critic.params)
+    if (mesh.size > 1 or cfg.algorithm.row_updates == "dense"
+            or not all(networks.has_table(params) for params in tables)):
+        return False
+    return max(networks.table(params).shape[-1] for params in tables) >= _LOOP_WIDTH
+
+
 # The runner is donated: its tables are updated in place instead of copied at every chunk.
 @functools.partial(jax.jit, static_argnames=("n_updates", "mesh"), donate_argnums=0)
 def _run_seeds(runner: RunnerState, cfg: TrainConfig, n_updates: int, mesh):
-    run = functools.partial(_run, n_updates=n_updates, axes=(_SEED,))
-    return sharding.constrain(jax.vmap(run, in_axes=(0, None), axis_name=_SEED)(runner, cfg),
-                              mesh)
+    if _seed_after_seed(runner, cfg, mesh):
+        runner = jax.vmap(_begun, in_axes=(0, None))(runner, cfg)
+        runner, stats = lax.scan(lambda r, _: _update_seed_after_seed(r, cfg), runner, None,
+                                 length=n_updates)
+        outputs = jax.vmap(_ended, in_axes=(0, 1, None))(runner, stats, cfg)
+    else:
+        run = functools.partial(_run, n_updates=n_updates, axes=(_SEED,))
+        outputs = jax.vmap(run, in_axes=(0, None), axis_name=_SEED)(runner, cfg)
+    return sharding.constrain(outputs, mesh)
 
 
 def _stack(configs: tuple[TrainConfig, ...]) -> TrainConfig:

@@ -4,15 +4,16 @@ rows with a 256-unit critic), for the paper recipe or (``--recipe fast``) the fa
 
 Chunks of updates run jitted and donated as in ``apnjax.train`` (20 seeds, linear-I, the
 paper's networks). Prints ms per update, live agent-steps per update and per second, and, for
-the optimiser step, the bytes XLA's cost analysis counts. A whole update's figure includes the
-settling of deferred rows at the end of the chunk (once per ``--updates``; ``train``'s chunks
-are longer). By default the networks are fresh (early training: episodes of ~14 steps that
-leave the domain); ``--from RESULT`` starts every seed from a saved paper-mode result's state
-instead (its seeds repeated to ``--seeds``), e.g. a run that has learnt to arrive, whose
-episodes and visited cells are those of late training.
+the optimiser step (all seeds vmapped together), the bytes XLA's cost analysis counts. A whole
+update's figure includes the settling of deferred rows at the end of the chunk (once per
+``--updates``; ``train``'s chunks are longer). By default the networks are fresh (early
+training: episodes of ~14 steps that leave the domain); ``--from RESULT`` starts every seed
+from a saved paper-mode result's state instead (its seeds repeated to ``--seeds``), e.g. a run
+that has learnt to arrive, whose episodes and visited cells are those of late training.
 
     python benchmarks/paper_profile.py [--seeds 20] [--updates 20] [--from RESULT.apnjax]
     python benchmarks/paper_profile.py --recipe fast --roofline   # issue 13, section 1
+    python benchmarks/paper_profile.py --recipe fast --rows lazy --seed-optimisers vmap loop
 
 ``--roofline`` adds the memory bound: the machine's streaming bandwidth (a jitted
 ``x * a + b`` over a 512 MB array, best of five), the distinct cells a batch visits per seed,
@@ -174,6 +175,10 @@ def main() -> None:
                         help="row updates to time (default: all three; fast: lazy, deferred)")
     parser.add_argument("--row-chunks", type=int, nargs="+", default=[],
                         help="also time the whole update (the recipe's rows) at these row_chunk")
+    parser.add_argument("--seed-optimisers", nargs="+", default=[],
+                        choices=config.SEED_OPTIMISERS,
+                        help="also time the whole update (the recipe's rows) with these "
+                        "seed_optimiser settings (TrainConfig.seed_optimiser)")
     parser.add_argument("--roofline", action="store_true",
                         help="also print the memory bound of the recipe's own row updates")
     parser.add_argument("--target", type=float, default=300_000,
@@ -209,6 +214,8 @@ def main() -> None:
         row(f"whole update, {rows} rows", *whole[rows])
     for chunk in args.row_chunks:
         row(f"whole update, row_chunk {chunk}", *run(row_chunk=chunk))
+    for mode in args.seed_optimisers:
+        row(f"whole update, seed_optimiser {mode}", *run(seed_optimiser=mode))
     cases = [(f"{rows} rows", dict(row_updates=rows)) for rows in row_modes]
     if start is None:
         cases.append(("lazy rows, 256-unit critic", dict(row_updates="lazy", critic_hidden=256)))

@@ -8,7 +8,7 @@ import numpy as np
 import optax
 import pytest
 
-from apnjax import agents, config, env, evaluation, fields, preset, training
+from apnjax import agents, config, env, evaluation, fields, preset, sharding, training
 from apnjax.agents import cell_batch, networks, optimiser, returns, rollouts
 from apnjax.env import EnvParams
 
@@ -460,6 +460,40 @@ def test_vmap_over_seeds_equals_a_loop_over_seeds(mode):
         assert int(alone_state.simulated_steps) >= int(state.simulated_steps)
 
 
+@pytest.mark.parametrize("mode", ["fast", "paper"])
+def test_the_optimiser_seed_after_seed_equals_all_seeds_together(mode):
+    # Lazy (fast) and deferred (paper) rows. Three seeds visit different numbers of distinct
+    # cells, so the vmapped optimiser pads the others' chunks to the widest one's.
+    cfg = {"fast": _fast, "paper": _paper}[mode](row_chunk=8)
+    together = training.train(config.replace(cfg, seed_optimiser="vmap"), seeds=3, key=2,
+                              progress=False)
+    in_turn = training.train(config.replace(cfg, seed_optimiser="loop"), seeds=3, key=2,
+                             progress=False)
+    _leaves_close((together.state._replace(simulated_steps=0), together.curves, together.greedy),
+                  (in_turn.state._replace(simulated_steps=0), in_turn.curves, in_turn.greedy))
+    assert not np.array_equal(networks.table(in_turn.params)[0],
+                              networks.table(in_turn.params)[1])
+
+
+def test_the_optimiser_seed_after_seed_needs_row_updates_of_cell_tables():
+    with pytest.raises(ValueError, match="seed_optimiser='loop'"):
+        config.replace(_fast(), row_updates="dense", seed_optimiser="loop")
+    with pytest.raises(ValueError, match="seed_optimiser='loop'"):
+        config.replace(_fast(), critic_input="position", seed_optimiser="loop")
+
+
+def test_auto_runs_the_optimiser_seed_after_seed_for_wide_rows_on_one_device():
+    mesh = sharding.seed_mesh(2)
+
+    def loops(cfg):
+        return training._seed_after_seed(training._init(jax.random.key(0), cfg), cfg, mesh)
+
+    assert loops(_fast(critic_hidden=training._LOOP_WIDTH))
+    assert not loops(_fast())  # rows of 16 floats
+    assert not loops(_fast(critic_hidden=training._LOOP_WIDTH, row_updates="dense"))
+    assert loops(_fast(seed_optimiser="loop")) and not loops(_paper(seed_optimiser="vmap"))
+
+
 def test_a_second_call_does_not_compile_again():
     cfg = _fast()
     compiles = []
@@ -604,6 +638,7 @@ def test_each_algorithm_has_its_own_settings():
         ({"mode": "slow"}, "no setting mode"),
         ({"row_updates": "sparse"}, "row_updates"),
         ({"critic_hidden": 0}, "critic_hidden"),
+        ({"seed_optimiser": "pmap"}, "seed_optimiser"),
     ],
 )
 def test_config_rejects_bad_values(changes, message):

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
+from jax import lax
 
 from apnjax import env as environment
 from apnjax.agents import networks, row_adam
@@ -334,5 +335,77 @@ def _cell_step(nets: Networks, states: tuple, rates: tuple, batch: CellBatch,
     return both(shared_step, states, shared, scales, rates)
 
 
+# The row arrays of a table's optimiser state: one entry per cell (the row Adam's moments, and
+# the step that last wrote each row where the rows are deferred).
+_ROW_MOMENTS = ("mu", "nu", "last")
+
+
+def _split_rows(state: NetworkState) -> tuple[dict, NetworkState]:
+    """(the arrays with a row per cell: the table and its row moments; the state without
+    them, None in their place)."""
+    moments = state.table_moments
+    fields = [name for name in _ROW_MOMENTS if name in moments._fields]
+    rows = {"table": networks.table(state.params), **{name: getattr(moments, name)
+                                                       for name in fields}}
+    rest = state._replace(params=networks.without_table(state.params),
+                          table_moments=moments._replace(**dict.fromkeys(fields)))
+    return rows, rest
+
+
+def _join_rows(rows: dict, rest: NetworkState) -> NetworkState:
+    """The inverse of ``_split_rows``."""
+    moments = {name: value for name, value in rows.items() if name != "table"}
+    return rest._replace(params=networks.with_table(rest.params, rows["table"]),
+                         table_moments=rest.table_moments._replace(**moments))
+
+
+def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: NetworkState,
+                             batches: CellBatch, cfg: TrainConfig) -> tuple:
+    """``optimise`` of many seeds (a leading axis on every argument but ``nets`` and
+    ``cfg``), one seed after another, each over the chunks of its own distinct cells.
+
+    Under ``vmap`` every seed runs as many chunks as the seed with the most distinct cells
+    (``cell_batch.loop_count``), and seeds differ by several times in the cells they visit.
+    Here the seeds' tables and row moments are viewed as one table of seeds x cells rows
+    (a reshape, no copy), each seed's cells offset to its own rows, so that every seed's
+    step reads and writes its rows in place and runs only its own chunks.
+
+    Needs both networks to have a cell table, optimised by rows (``row_updates`` lazy or
+    deferred), and a ``CellBatch``.
+    """
+    n_seeds, n_cells = batches.cells.shape[0], cfg.env.n_cells
+    padding = n_seeds * n_cells  # past the last row: dropped by the writes
+
+    def flat(x):
+        return x.reshape(n_seeds * n_cells, *x.shape[2:])
+
+    split = both(_split_rows, (actors, critics))
+    rows = tuple(jax.tree.map(flat, r) for r, _ in split)
+    rests = tuple(rest for _, rest in split)
+
+    def body(seed, carry):
+        rows, rests = carry
+
+        def mine(tree):
+            return jax.tree.map(lambda x: x[seed], tree)
+
+        batch = mine(batches)
+        batch = batch._replace(cells=jnp.where(batch.cells < n_cells,
+                                               batch.cells + seed * n_cells, padding))
+        states = both(lambda r, rest: _join_rows(r, mine(rest)), rows, rests)
+        new = both(_split_rows, optimise(nets, *states, batch, cfg, None))
+        rests = both(lambda stacked, one: jax.tree.map(lambda a, b: a.at[seed].set(b),
+                                                       stacked, one),
+                     rests, tuple(rest for _, rest in new))
+        return tuple(r for r, _ in new), rests
+
+    rows, rests = lax.fori_loop(0, n_seeds, body, (rows, rests))
+
+    def per_seed(x):
+        return x.reshape(n_seeds, n_cells, *x.shape[1:])
+
+    return both(lambda r, rest: _join_rows(jax.tree.map(per_seed, r), rest), rows, rests)
+
+
 __all__ = ["NetworkState", "current", "current_pair", "init_network", "network_state", "optimise",
-           "refresh", "settle", "settle_pair"]
+           "optimise_seed_after_seed", "refresh", "settle", "settle_pair"]
