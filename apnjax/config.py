@@ -322,6 +322,5 @@ def replace(config: TrainConfig, **changes: Any) -> TrainConfig:
 
 
 __all__ = ["ALGORITHMS", "ENV_SWEEPABLE", "FAST_CELL_ACTOR", "GREEDY_RULES", "RECIPES",
-           "SEED_OPTIMISERS",
-           "TrainConfig", "as_config", "fast", "paper", "recipe", "recipe_named", "replace",
-           "sweepable"]
+           "SEED_OPTIMISERS", "TrainConfig", "as_config", "fast", "paper", "recipe",
+           "recipe_named", "replace", "sweepable"]

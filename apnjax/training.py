@@ -235,24 +235,28 @@ def _advanced(runner: RunnerState, key: Array, pool, stats: UpdateStats, actor,
     )
 
 
-def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
+def _epochs(runner: RunnerState, batch, cfg: TrainConfig, optimise) -> tuple:
+    """(actor, critic) after ``algorithm.epochs`` steps of ``optimise(nets, actor, critic,
+    batch, cfg)`` on the batch."""
     nets = cell_batch.networks_for(cfg)
-    key, batch, pool, stats = _collect(runner, cfg, axes)
     actor, critic = runner.actor, runner.critic
     for _ in range(cfg.algorithm.epochs):
-        actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, axes)
-    return _advanced(runner, key, pool, stats, actor, critic), stats
+        actor, critic = optimise(nets, actor, critic, batch, cfg)
+    return actor, critic
+
+
+def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
+    key, batch, pool, stats = _collect(runner, cfg, axes)
+    optimise = functools.partial(optimiser.optimise, axes=axes)
+    return _advanced(runner, key, pool, stats, *_epochs(runner, batch, cfg, optimise)), stats
 
 
 def _update_seed_after_seed(runners: RunnerState,
                             cfg: TrainConfig) -> tuple[RunnerState, UpdateStats]:
     """``_update`` of every seed: the rollouts vmapped, the optimiser seed after seed."""
-    nets = cell_batch.networks_for(cfg)
     key, batch, pool, stats = jax.vmap(functools.partial(_collect, axes=(_SEED,)),
                                        in_axes=(0, None), axis_name=_SEED)(runners, cfg)
-    actor, critic = runners.actor, runners.critic
-    for _ in range(cfg.algorithm.epochs):
-        actor, critic = optimiser.optimise_seed_after_seed(nets, actor, critic, batch, cfg)
+    actor, critic = _epochs(runners, batch, cfg, optimiser.optimise_seed_after_seed)
     return _advanced(runners, key, pool, stats, actor, critic), stats
 
 
