@@ -254,7 +254,8 @@ def without_table(variables):
 
 
 def with_rows(module: nn.Module, variables, cells: Array) -> tuple[nn.Module, dict]:
-    """A network restricted to the rows of ``cells``: apply it to ``arange(len(cells))``.
+    """A network restricted to the rows of ``cells``: apply it to ``arange(len(cells))``, or
+    to ``None`` (all its rows in order, without a gather: what the trainer does).
 
     Returns:
         (module with ``n_cells = len(cells)``, variables whose table is ``table[cells]``);
