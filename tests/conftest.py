@@ -4,13 +4,19 @@ import shutil
 import tempfile
 
 # The tests' programs are tiny and most of the suite's time is XLA compiling them (1,087 of
-# 1,753 test-seconds on the 2-core CPU, measured with jax.monitoring, 2026-12-17). Emitting
-# each program as one LLVM module instead of several compiles a few-update training
-# program's XLA part in 8.9 s instead of 11.7 s, with bit-identical results (LLVM's -O1
-# would save more but changes rounding, and test_io checks files of older versions bit for
-# bit). Set before JAX starts its backend; subprocesses inherit it. The library itself
-# runs with XLA's defaults.
-_FAST_COMPILE = ("--xla_cpu_parallel_codegen_split_count=1",)
+# 1,753 test-seconds on the 2-core CPU, measured with jax.monitoring, 2026-12-17). Two code-
+# generation flags cut it; they change how XLA makes the machine code, not the program:
+# - each program emitted as one LLVM module instead of several: a few-update training
+#   program's XLA part compiles in 8.9 s instead of 11.7 s, with bit-identical results;
+# - LLVM without its optimisation passes (backend optimisation level 0): tests/test_train.py
+#   and tests/test_io.py (slow tests included) took 189 s instead of 315 s, and the default
+#   suite 686 s instead of 992 s (2-core AMD EPYC, 2026-12-23). The programs run slower, but
+#   the tests' are tiny. Its floats may differ from the default build's in the last bits, as
+#   they do between processors; the tests compare runs made within one session, or files of
+#   other versions to rounding.
+# Set before JAX starts its backend; subprocesses inherit them (tests/test_sharding.py passes
+# them on). The library itself runs with XLA's defaults.
+_FAST_COMPILE = ("--xla_cpu_parallel_codegen_split_count=1", "--xla_backend_optimization_level=0")
 _flags = os.environ.get("XLA_FLAGS", "")
 os.environ["XLA_FLAGS"] = " ".join(
     [_flags] + [flag for flag in _FAST_COMPILE if flag.split("=")[0] not in _flags]).strip()

@@ -20,7 +20,9 @@ def _script(name: str):
 
 def test_throughput_measures_a_short_run():
     throughput = _script("throughput")
-    row = throughput.measure("fast", seeds=2, grid=53, critic="256", seconds=1.0)
+    # A fixed phase of 10 updates (two curve points), not a time limit: on a loaded machine
+    # one chunk can outlast a second, and the measurement then refuses to divide by it.
+    row = throughput.measure("fast", seeds=2, grid=53, critic="256", seconds=1.0, updates=10)
     assert row["live_steps_per_s"] > 0 and row["updates_per_s"] > 0
     assert row["live_fraction"] == 1.0 and np.isfinite(row["compile_s"])
     # The state of 2 seeds: the tables of the 256-unit critic and of the recipe's actor

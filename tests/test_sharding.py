@@ -14,9 +14,14 @@ from apnjax import sharding, train
 RUNNER = Path(__file__).with_name("multidevice_run.py")
 
 
-def _environment(**extra) -> dict:
-    inherited = {name: value for name, value in os.environ.items() if name != "XLA_FLAGS"}
-    return {**inherited, "JAX_PLATFORMS": "cpu", **extra}
+def _environment(device_count: int | None = None) -> dict:
+    """This process's environment on the CPU, with its XLA flags (conftest's code-generation
+    ones) but for any device count, which ``device_count`` sets instead."""
+    flags = [flag for flag in os.environ.get("XLA_FLAGS", "").split()
+             if not flag.startswith("--xla_force_host_platform_device_count")]
+    if device_count is not None:
+        flags.append(f"--xla_force_host_platform_device_count={device_count}")
+    return {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": " ".join(flags)}
 
 
 def test_seed_mesh_checks_its_arguments():
@@ -37,7 +42,7 @@ def test_seed_mesh_checks_its_arguments():
 def test_two_devices_give_the_one_device_result(tmp_path, modes, extent):
     out = tmp_path / "ok"
     subprocess.run([sys.executable, str(RUNNER), "devices", str(out), modes, extent], check=True,
-                   env=_environment(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+                   env=_environment(device_count=2),
                    cwd=RUNNER.parent, timeout=600)
     assert out.read_text() == "ok"
 
