@@ -10,7 +10,8 @@ import tempfile
 #   program's XLA part compiles in 8.9 s instead of 11.7 s, with bit-identical results;
 # - LLVM without its optimisation passes (backend optimisation level 0): tests/test_train.py
 #   and tests/test_io.py (slow tests included) took 189 s instead of 315 s, and the default
-#   suite 686 s instead of 992 s (2-core AMD EPYC, 2026-12-23). Their machine code likely
+#   suite 686 s instead of 992 s (2-core AMD EPYC, 2026-12-23; one timing-limited test
+#   failed in that run and now measures a fixed phase). Their machine code likely
 #   runs slower (not measured), but the tests' programs are tiny. Its floats may differ from
 #   the default build's in the last bits, as they do between processors; the tests compare
 #   runs made within one session, or files of other versions to rounding.
