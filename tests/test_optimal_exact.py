@@ -1,6 +1,7 @@
 """Exact Zermelo solutions: references, invariants, a second method, bad input."""
 
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -285,6 +286,15 @@ def test_small_shear_ball_falls_back_to_the_boundary_circle():
                               radius=radius, grid=101).flown_time
     assert solution.time <= flown + 1e-6
     assert flown / solution.time - 1 < 1e-3
+
+
+def test_a_ray_scan_with_missing_rays_refines_without_nan_warnings():
+    # shear-II's ball at half its preset radius: rays beside the best miss the ball (an
+    # infinite entry time), which Brent's parabolic step turned into inf - inf warnings.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        solution = exact(fields.shear(-0.8), (0.0, -1.0), (0.0, 1.0), radius=0.0125)
+    assert solution.reachable and math.isfinite(solution.time)
 
 
 def test_small_balls_in_a_strong_linear_flow_are_found():

@@ -391,9 +391,14 @@ def _ball_extremal(rays, center: np.ndarray, radius: float) -> tuple[float, floa
     )[0]
     best = (math.inf, math.nan)
     step = psi0s[1] - psi0s[0]
+    def capped_entry(psi0):
+        # A miss (inf) capped above every entry time (each is within the horizon): Brent's
+        # parabolic step would otherwise compute inf - inf.
+        return min(rays.first_entry(psi0, center, radius, horizon), 2.0 * horizon)
+
     for i in local[np.argsort(entry[local])][:_ENTRY_REFINEMENTS]:
         search = minimize_scalar(
-            lambda psi0: rays.first_entry(psi0, center, radius, horizon),
+            capped_entry,
             bounds=(psi0s[i] - step, psi0s[i] + step),
             method="bounded",
             options={"xatol": 1e-12},
@@ -422,8 +427,9 @@ def _ball_by_boundary(make_rays, k: float, v0: float, start: np.ndarray, center:
         return math.inf, math.nan
     best = int(np.argmin(times))
     step = angles[1] - angles[0]
+    cap = 2.0 * float(np.max(times[np.isfinite(times)]))  # a miss, finite for Brent's step
     search = minimize_scalar(
-        lambda angle: point_time(angle)[0],
+        lambda angle: min(point_time(angle)[0], cap),
         bounds=(angles[best] - step, angles[best] + step),
         method="bounded",
         options={"xatol": 1e-7, "maxiter": 25},
