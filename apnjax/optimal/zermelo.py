@@ -391,6 +391,7 @@ def _ball_extremal(rays, center: np.ndarray, radius: float) -> tuple[float, floa
     )[0]
     best = (math.inf, math.nan)
     step = psi0s[1] - psi0s[0]
+
     def capped_entry(psi0):
         # A miss (inf) capped above every entry time (each is within the horizon): Brent's
         # parabolic step would otherwise compute inf - inf.
