@@ -365,6 +365,13 @@ def _point_extremal(rays) -> tuple[float, float]:
     return min(candidates)
 
 
+def _capped(objective, cap: float):
+    """``objective`` with anything above ``cap`` (a miss: inf) replaced by ``cap``, which lies
+    above the minimum sought: a bounded Brent search's parabolic step would otherwise compute
+    inf - inf."""
+    return lambda x: min(objective(x), cap)
+
+
 def _ball_extremal(rays, center: np.ndarray, radius: float) -> tuple[float, float]:
     """(T*, psi0) of the fastest extremal into the ball; (inf, nan) if none enters it."""
     # With a margin, so that extremals entering just after the bound are still resolved.
@@ -391,15 +398,11 @@ def _ball_extremal(rays, center: np.ndarray, radius: float) -> tuple[float, floa
     )[0]
     best = (math.inf, math.nan)
     step = psi0s[1] - psi0s[0]
-
-    def capped_entry(psi0):
-        # A miss (inf) capped above every entry time (each is within the horizon): Brent's
-        # parabolic step would otherwise compute inf - inf.
-        return min(rays.first_entry(psi0, center, radius, horizon), 2.0 * horizon)
-
+    entry_time = _capped(lambda psi0: rays.first_entry(psi0, center, radius, horizon),
+                         2.0 * horizon)  # every entry lies within the horizon
     for i in local[np.argsort(entry[local])][:_ENTRY_REFINEMENTS]:
         search = minimize_scalar(
-            capped_entry,
+            entry_time,
             bounds=(psi0s[i] - step, psi0s[i] + step),
             method="bounded",
             options={"xatol": 1e-12},
@@ -428,9 +431,8 @@ def _ball_by_boundary(make_rays, k: float, v0: float, start: np.ndarray, center:
         return math.inf, math.nan
     best = int(np.argmin(times))
     step = angles[1] - angles[0]
-    cap = 2.0 * float(np.max(times[np.isfinite(times)]))  # a miss, finite for Brent's step
     search = minimize_scalar(
-        lambda angle: min(point_time(angle)[0], cap),
+        _capped(lambda angle: point_time(angle)[0], 2.0 * float(np.max(times[np.isfinite(times)]))),
         bounds=(angles[best] - step, angles[best] + step),
         method="bounded",
         options={"xatol": 1e-7, "maxiter": 25},
