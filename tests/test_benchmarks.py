@@ -21,7 +21,8 @@ def _script(name: str):
 def test_throughput_measures_a_short_run():
     throughput = _script("throughput")
     # A fixed phase of 10 updates (two curve points), not a time limit: on a loaded machine
-    # one chunk can outlast a second, and the measurement then refuses to divide by it.
+    # one chunk can outlast a second, and the measurement then refuses to divide by it
+    # (``seconds`` is unused when ``updates`` is given).
     row = throughput.measure("fast", seeds=2, grid=53, critic="256", seconds=1.0, updates=10)
     assert row["live_steps_per_s"] > 0 and row["updates_per_s"] > 0
     assert row["live_fraction"] == 1.0 and np.isfinite(row["compile_s"])
