@@ -196,6 +196,11 @@ def paper(env, **changes) -> TrainConfig:
 # The fast recipe's actor on the cell and the discrete headings (BENCHMARKS.md, "The actor's
 # width"): one hidden layer of 64 units.
 FAST_CELL_ACTOR = (64,)
+# Under noise the fast recipe runs 1,024 envs, four times the batch: on linear-I (D_t 0.01,
+# D_r 0.3, 8 seeds x 800 updates, the most probable heading) the median seed cost +11.9%
+# above the optimum under noise with 256 envs, +7.4% with 512, +5.0% with 1,024, and +6.8%
+# with 512 envs over 1,600 updates (BENCHMARKS.md, "Learning under noise: the batch").
+NOISY_ENVS = 1024
 
 
 def fast(env, **changes) -> TrainConfig:
@@ -214,8 +219,9 @@ def fast(env, **changes) -> TrainConfig:
     policy reads each cell's heading nearest its policy's mean direction (``greedy="mean"``):
     the policies the runs keep then lie within 2% on all four analytic presets by 200-540
     updates, their worst median +1.44% against +1.64% by the most probable heading
-    (BENCHMARKS.md, "The greedy heading: mode or mean"); a noisy environment, not measured,
-    keeps the most probable heading.
+    (BENCHMARKS.md, "The greedy heading: mode or mean"), and under noise too. A noisy
+    environment runs ``NOISY_ENVS`` envs, four times the batch, which measured best there
+    (BENCHMARKS.md, "Learning under noise: the batch").
 
     Args:
         env: an ``EnvParams`` or a ``Preset``.
@@ -233,8 +239,10 @@ def fast(env, **changes) -> TrainConfig:
         # under noise with the 64-unit actor").
         actor_hidden=(250, 50) if by_sample or env.stochastic else FAST_CELL_ACTOR,
     )
+    if env.stochastic:
+        algorithm = dataclasses.replace(algorithm, n_envs=NOISY_ENVS)
     cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=800, curve_every=20,
-                      greedy="mode" if env.stochastic else "mean")
+                      greedy="mean")
     return replace(cfg, **changes)
 
 

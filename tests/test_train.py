@@ -604,9 +604,13 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert config.fast(sensing).algorithm.actor_hidden == (250, 50)
     noisy = dataclasses.replace(preset("linear-I").env, rotational_diffusion=0.3)
     assert config.fast(noisy).algorithm.actor_hidden == (250, 50)
-    # The greedy heading: nearest the mean in the fast recipe; the mode under noise (not
-    # measured there) and in the paper recipe.
-    assert (fast_cfg.greedy, config.fast(noisy).greedy, paper_cfg.greedy) == ("mean", "mode",
+    # Under noise four times the batch (measured); without noise the recipe's 256 envs.
+    assert config.fast(noisy).algorithm.n_envs == config.NOISY_ENVS == 1024
+    assert fast_cfg.algorithm.n_envs == 256
+    assert config.fast(noisy, n_envs=64).algorithm.n_envs == 64
+    # The greedy heading: nearest the mean in the fast recipe, with or without noise; the mode
+    # in the paper recipe.
+    assert (fast_cfg.greedy, config.fast(noisy).greedy, paper_cfg.greedy) == ("mean", "mean",
                                                                              "mode")
     assert config.fast(preset("linear-I"), greedy="mode").greedy == "mode"
     assert config.fast(preset("linear-I"), actor_hidden=(250, 50)).algorithm.actor_hidden == (
