@@ -219,9 +219,10 @@ def fast(env, **changes) -> TrainConfig:
     policy reads each cell's heading nearest its policy's mean direction (``greedy="mean"``):
     the policies the runs keep then lie within 2% on all four analytic presets by 200-540
     updates, their worst median +1.44% against +1.64% by the most probable heading
-    (BENCHMARKS.md, "The greedy heading: mode or mean"), and under noise too. A noisy
-    environment runs ``NOISY_ENVS`` envs, four times the batch, which measured best there
-    (BENCHMARKS.md, "Learning under noise: the batch").
+    (BENCHMARKS.md, "The greedy heading: mode or mean"). A noisy environment reads the mean
+    too (its median seed's cost was lower by it in all five trainings screened) and runs
+    ``NOISY_ENVS`` envs, four times the batch, which measured best there (BENCHMARKS.md,
+    "Learning under noise: the batch").
 
     Args:
         env: an ``EnvParams`` or a ``Preset``.
