@@ -20,7 +20,13 @@ that has learnt to arrive, whose episodes and visited cells are those of late tr
 and the least time any Adam on those table rows can take: each visited row of both tables,
 with its two moments, read and written once per epoch (6 x 4 bytes x width), at that bandwidth.
 Set beside the update time a target of agent-steps/s allows, it says whether the target is
-within the memory's reach.
+within the memory's reach. The batch it counts is the first of fresh networks; ``--phases``
+follows one run instead and prints, at the given updates, the distinct cells of the next
+batch, the optimiser step on it (run the way ``train`` runs it: seed after seed for the paper
+networks) and the same bound, since the cells a batch visits change by ten times as a
+policy learns:
+
+    python benchmarks/paper_profile.py --recipe fast --phases 0 10 30 100 200 400 800
 """
 
 from __future__ import annotations
@@ -106,9 +112,18 @@ class OptimiserStep(NamedTuple):
 
 def optimiser_step(seeds: int, updates: int, start=None, recipe: str = "paper",
                    **changes) -> OptimiserStep:
-    """The optimiser steps of an update (``epochs`` of them) timed on one fixed batch."""
+    """The optimiser steps of an update (``epochs`` of them) timed on one fixed batch, all
+    seeds vmapped together."""
     cfg = _config(start, recipe, **changes)
     _, runner = _runner(cfg, seeds, start)
+    return _time_optimiser(cfg, runner, updates, seed_after_seed=False)
+
+
+def _time_optimiser(cfg, runner, updates: int, seed_after_seed: bool) -> OptimiserStep:
+    """``updates`` updates' optimiser steps on the batch that ``runner`` collects next, the
+    seeds vmapped (``optimiser.optimise``) or one after another
+    (``optimiser.optimise_seed_after_seed``, as ``train`` runs wide tables); ``runner`` is
+    left as it was."""
     nets = cell_batch.networks_for(cfg)
     epochs = cfg.algorithm.epochs
 
@@ -118,17 +133,22 @@ def optimiser_step(seeds: int, updates: int, start=None, recipe: str = "paper",
 
     batch = jax.jit(jax.vmap(batch_of, axis_name="seed"))(runner)
 
+    def epochs_of(actor, critic, batch):
+        for _ in range(epochs):
+            actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, _SEED)
+        return actor, critic
+
     @functools.partial(jax.jit, donate_argnums=0)
     def steps(states, batch):
         def one(states, _):
-            def epochs_of(actor, critic, batch):
+            if seed_after_seed:
                 for _ in range(epochs):
-                    actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, _SEED)
-                return actor, critic
+                    states = optimiser.optimise_seed_after_seed(nets, *states, batch, cfg)
+                return states, None
             return jax.vmap(epochs_of, axis_name="seed")(*states, batch), None
         return lax.scan(one, states, None, length=updates)[0]
 
-    states = (runner.actor, runner.critic)
+    states = jax.tree.map(lambda x: x.copy(), (runner.actor, runner.critic))
     for _ in range(2):  # as in whole_update: a state built on the host compiles twice
         states = steps(states, batch)
     jax.block_until_ready(states)
@@ -141,6 +161,24 @@ def optimiser_step(seeds: int, updates: int, start=None, recipe: str = "paper",
     widths = tuple(int(networks.table(s.params).shape[-1]) for s in states)
     return OptimiserStep(seconds * 1e3, float(cost.get("bytes accessed", np.nan)) / updates,
                          float(np.mean(np.asarray(batch.n_unique))), widths, epochs)
+
+
+def phases(seeds: int, at_updates, recipe: str = "paper", updates: int = 5, **changes):
+    """Yields, at each of ``at_updates`` (increasing) of one run from fresh networks,
+    (update, the ``OptimiserStep`` of the next batch, run the way ``train`` runs it): how the
+    optimiser's cost follows the distinct cells a policy visits as it learns."""
+    cfg = _config(None, recipe, **changes)
+    mesh, runner = _runner(cfg, seeds)
+    loop = training._seed_after_seed(runner, cfg, mesh)
+    done = 0
+    for update in at_updates:
+        if update > done:
+            runner, point, _ = training._run_seeds(runner, cfg, n_updates=update - done,
+                                                   mesh=mesh)
+            jax.block_until_ready(point)
+            done = update
+        step = _time_optimiser(cfg, runner, updates, seed_after_seed=loop)
+        yield done, step
 
 
 def stream_bandwidth(megabytes: int = 512, repeats: int = 5) -> float:
@@ -179,11 +217,18 @@ def main() -> None:
                         choices=config.SEED_OPTIMISERS,
                         help="also time the whole update (the recipe's rows) with these "
                         "seed_optimiser settings (TrainConfig.seed_optimiser)")
+    parser.add_argument("--phases", type=int, nargs="+", default=[], metavar="UPDATE",
+                        help="instead of the tables: along one run of the recipe, the "
+                        "distinct cells and the optimiser step at these updates, beside "
+                        "the Adam bound (e.g. 0 10 30 100 200 400 800)")
     parser.add_argument("--roofline", action="store_true",
                         help="also print the memory bound of the recipe's own row updates")
     parser.add_argument("--target", type=float, default=300_000,
                         help="live agent-steps/s to set beside the bound (--roofline)")
     args = parser.parse_args()
+    if args.phases:
+        _print_phases(args)
+        return
     start = None if args.start is None else storage.load(args.start)
     where = "fresh networks" if start is None else f"from {args.start}"
     print(f"{args.recipe} recipe, paper networks, {args.seeds} seeds, {where}, {jax.devices()}")
@@ -226,6 +271,20 @@ def main() -> None:
     if args.roofline:
         _roofline(args, own_rows, whole.get(own_rows) or run(row_updates=own_rows),
                   steps.get(f"{own_rows} rows") or step(row_updates=own_rows))
+
+
+def _print_phases(args) -> None:
+    """The optimiser step and the Adam bound along one run (``--phases``)."""
+    bandwidth = stream_bandwidth()
+    print(f"{args.recipe} recipe, paper networks, {args.seeds} seeds, one run from fresh "
+          f"networks, {jax.devices()}; streaming bandwidth {bandwidth / 1e9:.1f} GB/s")
+    print("| update | distinct cells a batch, per seed | optimiser step, ms / update | least "
+          "Adam traffic, MB / update | its bound at that bandwidth, ms |")
+    print("|---|---|---|---|---|")
+    for update, step in phases(args.seeds, args.phases, args.recipe):
+        least = adam_bytes(args.seeds, step)
+        print(f"| {update} | {step.distinct_cells:,.0f} | {step.ms:.0f} | {least / 1e6:,.0f} | "
+              f"{least / bandwidth * 1e3:.0f} |", flush=True)
 
 
 def _roofline(args, rows: str, whole: tuple[float, float], step: OptimiserStep) -> None:

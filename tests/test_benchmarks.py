@@ -97,6 +97,12 @@ def test_paper_profile_times_an_update_and_its_optimiser_step():
     fast = profile.optimiser_step(seeds=1, updates=1, recipe="fast", critic_hidden=8)
     assert fast.epochs == 2 and fast.table_widths == (250, 8)
     assert profile.stream_bandwidth(megabytes=8, repeats=1) > 0
+    # Along a run, both ways train may run the optimiser over the seeds.
+    for seed_optimiser in ("vmap", "loop"):
+        points = list(profile.phases(2, (0, 1), recipe="fast", updates=1, critic_hidden=8,
+                                     seed_optimiser=seed_optimiser))
+        assert [update for update, _ in points] == [0, 1]
+        assert all(s.ms > 0 and 0 < s.distinct_cells <= 53 * 53 for _, s in points)
 
 
 def test_refinement_levels_keep_the_domain_and_scale_step_cells_and_radius():
