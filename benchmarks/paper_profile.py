@@ -42,7 +42,7 @@ from jax import lax
 
 import apnjax
 from apnjax import config, storage, training
-from apnjax.agents import cell_batch, networks, optimiser
+from apnjax.agents import networks, optimiser
 from apnjax.agents.hyperparameters import ROW_UPDATES
 
 _SEED = ("seed",)
@@ -100,6 +100,13 @@ def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, start=N
         jax.clear_caches()
 
 
+class _Networks(NamedTuple):
+    """The two networks' states, as ``training._epochs`` reads them from a runner."""
+
+    actor: optimiser.NetworkState
+    critic: optimiser.NetworkState
+
+
 class OptimiserStep(NamedTuple):
     """The optimiser's share of an update on one fixed batch (all of an update's epochs)."""
 
@@ -124,27 +131,20 @@ def _time_optimiser(cfg, runner, updates: int, seed_after_seed: bool) -> Optimis
     seeds vmapped (``optimiser.optimise``) or one after another
     (``optimiser.optimise_seed_after_seed``, as ``train`` runs wide tables); ``runner`` is
     left as it was."""
-    nets = cell_batch.networks_for(cfg)
-    epochs = cfg.algorithm.epochs
-
-    def batch_of(r):
-        pair = optimiser.current_pair(r.actor, r.critic, cfg)
-        return cfg.algorithm.collect(r.key, r.pool, nets, *pair, cfg, _SEED)[0]
-
-    batch = jax.jit(jax.vmap(batch_of, axis_name="seed"))(runner)
+    batch = jax.jit(jax.vmap(lambda r: training._collect(r, cfg, _SEED)[1],
+                             axis_name="seed"))(runner)
+    # The update's epochs as train runs them, on one seed (vmapped) or on all (the loop).
+    optimise = (optimiser.optimise_seed_after_seed if seed_after_seed
+                else functools.partial(optimiser.optimise, axes=_SEED))
 
     def epochs_of(actor, critic, batch):
-        for _ in range(epochs):
-            actor, critic = optimiser.optimise(nets, actor, critic, batch, cfg, _SEED)
-        return actor, critic
+        return training._epochs(_Networks(actor, critic), batch, cfg, optimise)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def steps(states, batch):
         def one(states, _):
             if seed_after_seed:
-                for _ in range(epochs):
-                    states = optimiser.optimise_seed_after_seed(nets, *states, batch, cfg)
-                return states, None
+                return epochs_of(*states, batch), None
             return jax.vmap(epochs_of, axis_name="seed")(*states, batch), None
         return lax.scan(one, states, None, length=updates)[0]
 
@@ -160,13 +160,16 @@ def _time_optimiser(cfg, runner, updates: int, seed_after_seed: bool) -> Optimis
     cost = cost[0] if isinstance(cost, list) else cost
     widths = tuple(int(networks.table(s.params).shape[-1]) for s in states)
     return OptimiserStep(seconds * 1e3, float(cost.get("bytes accessed", np.nan)) / updates,
-                         float(np.mean(np.asarray(batch.n_unique))), widths, epochs)
+                         float(np.mean(np.asarray(batch.n_unique))), widths,
+                         cfg.algorithm.epochs)
 
 
 def phases(seeds: int, at_updates, recipe: str = "paper", updates: int = 5, **changes):
     """Yields, at each of ``at_updates`` (increasing) of one run from fresh networks,
     (update, the ``OptimiserStep`` of the next batch, run the way ``train`` runs it): how the
     optimiser's cost follows the distinct cells a policy visits as it learns."""
+    if list(at_updates) != sorted(at_updates) or min(at_updates, default=0) < 0:
+        raise ValueError(f"at_updates must be non-negative and increasing, got {at_updates}")
     cfg = _config(None, recipe, **changes)
     mesh, runner = _runner(cfg, seeds)
     loop = training._seed_after_seed(runner, cfg, mesh)
@@ -220,7 +223,8 @@ def main() -> None:
     parser.add_argument("--phases", type=int, nargs="+", default=[], metavar="UPDATE",
                         help="instead of the tables: along one run of the recipe, the "
                         "distinct cells and the optimiser step at these updates, beside "
-                        "the Adam bound (e.g. 0 10 30 100 200 400 800)")
+                        "the Adam bound (e.g. 0 10 30 100 200 400 800); each point times "
+                        "5 updates' optimiser steps on its batch (--updates does not apply)")
     parser.add_argument("--roofline", action="store_true",
                         help="also print the memory bound of the recipe's own row updates")
     parser.add_argument("--target", type=float, default=300_000,
