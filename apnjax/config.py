@@ -201,13 +201,17 @@ FAST_CELL_ACTOR = (64,)
 # above the optimum under noise with 256 envs, +7.4% with 512, +5.0% with 1,024, and +6.8%
 # with 512 envs over 1,600 updates (BENCHMARKS.md, "Learning under noise: the batch").
 NOISY_ENVS = 1024
+# ... and twice the updates: at 20 seeds on linear-I (D_t 0.01, 1,024 envs) the median seed
+# cost +5.2% above the optimum under noise at D_r 0.03 with 800 updates and +3.7% with 1,600
+# (BENCHMARKS.md, "Learning under noise: the batch").
+NOISY_UPDATES = 1600
 
 
 def fast(env, **changes) -> TrainConfig:
     """The fast recipe: ``PPO`` at the settings that measured best on the analytic presets.
 
     256 envs x 16 steps, 2 epochs, GAE lambda 0.9, discount 0.99, Adam 3e-3 for both networks
-    decaying linearly to 3e-4 over 800 updates, gradient norm 0.5, normalised advantages,
+    decaying linearly to 3e-4 over the run's 800 updates, gradient norm 0.5, normalised advantages,
     entropy bonus 0.01, a critic of 256 hidden units (the paper's width of one unit per cell
     made each update about 3x slower on linear-I), the paper's reward. On the cell and the 60
     headings the actor has one hidden layer of 64 units, cell table -> ReLU -> logits, and the
@@ -221,8 +225,8 @@ def fast(env, **changes) -> TrainConfig:
     updates, their worst median +1.44% against +1.64% by the most probable heading
     (BENCHMARKS.md, "The greedy heading: mode or mean"). A noisy environment reads the mean
     too (its median seed's cost was lower by it in all five trainings screened) and runs
-    ``NOISY_ENVS`` envs, four times the batch, which measured best there (BENCHMARKS.md,
-    "Learning under noise: the batch").
+    ``NOISY_ENVS`` envs, four times the batch, for ``NOISY_UPDATES`` updates, twice the
+    length, which measured best there (BENCHMARKS.md, "Learning under noise: the batch").
 
     Args:
         env: an ``EnvParams`` or a ``Preset``.
@@ -240,9 +244,11 @@ def fast(env, **changes) -> TrainConfig:
         # under noise with the 64-unit actor").
         actor_hidden=(250, 50) if by_sample or env.stochastic else FAST_CELL_ACTOR,
     )
+    n_updates = 800
     if env.stochastic:
         algorithm = dataclasses.replace(algorithm, n_envs=NOISY_ENVS)
-    cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=800, curve_every=20,
+        n_updates = NOISY_UPDATES
+    cfg = TrainConfig(env=env, algorithm=algorithm, n_updates=n_updates, curve_every=20,
                       greedy="mean")
     return replace(cfg, **changes)
 

@@ -84,7 +84,7 @@ def compare_under_noise(
     rotational_diffusion: float,
     *,
     seeds: int = 20,
-    n_updates: int = 800,
+    n_updates: int | None = None,
     grid: int = 241,
     episodes: int = 2000,
     plan: markov_chain.StochasticSolution | None = None,
@@ -97,7 +97,7 @@ def compare_under_noise(
         translational_diffusion: D_t (>= 0).
         rotational_diffusion: D_r (>= 0).
         seeds: seeds of the fast recipe's training (>= 1).
-        n_updates: its updates (>= 1).
+        n_updates: its updates (>= 1); None: the recipe's (``config.NOISY_UPDATES``).
         grid: nodes per side of the chains (``optimal.stochastic``).
         episodes: flights per policy (>= 2).
         plan: the deterministic optimum on the same grid, if already solved (``stochastic``
@@ -112,7 +112,8 @@ def compare_under_noise(
     _checks.non_negative("translational_diffusion", translational_diffusion)
     _checks.non_negative("rotational_diffusion", rotational_diffusion)
     _checks.integer_at_least("seeds", seeds, 1)
-    _checks.integer_at_least("n_updates", n_updates, 1)
+    if n_updates is not None:
+        _checks.integer_at_least("n_updates", n_updates, 1)
     _checks.integer_at_least("episodes", episodes, 2)
     # substeps=None re-chooses the automatic substeps, which are at least NOISY_SUBSTEPS
     # when the step is noisy.
@@ -126,6 +127,7 @@ def compare_under_noise(
 
     started = time.perf_counter()
     recipe = config.fast(noisy)
+    n_updates = recipe.n_updates if n_updates is None else n_updates
     # Curves are not used here: keep the recipe's interval when it divides the length.
     curve_every = recipe.curve_every if n_updates % recipe.curve_every == 0 else n_updates
     result = train(config.replace(recipe, n_updates=n_updates, curve_every=curve_every),

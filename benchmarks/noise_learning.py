@@ -7,7 +7,7 @@ optimum under noise (``optimal.stochastic``) and the deterministic plan in that 
 all judged by the same flights and count: arrival time, or the time until leaving the domain
 plus the exit cost (20, the preset's boundary penalty in time).
 
-    python benchmarks/noise_learning.py --d-r 0.3            # one noise level, ~20 minutes
+    python benchmarks/noise_learning.py --d-r 0.3            # one noise level, ~1 h on 2 cores
     python benchmarks/noise_learning.py --d-r 0.03 0.3 1 --figure docs/noise
 """
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 
 import apnjax
-from apnjax import noise_comparison
+from apnjax import config, noise_comparison
 from apnjax.figures import write_figure
 from apnjax.optimal import markov_chain
 
@@ -26,7 +26,8 @@ def main() -> None:
     parser.add_argument("--d-t", type=float, default=0.01)
     parser.add_argument("--d-r", type=float, nargs="+", default=[0.3])
     parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--updates", type=int, default=800)
+    parser.add_argument("--updates", type=int, default=config.NOISY_UPDATES,
+                        help="updates of training (default: the fast recipe's under noise)")
     parser.add_argument("--grid", type=int, default=241)
     parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--figure", default=None, help="write the figure to this stem")

@@ -4,7 +4,7 @@ import matplotlib
 import numpy as np
 import pytest
 
-from apnjax import fields, noise_comparison
+from apnjax import config, fields, noise_comparison
 from apnjax.env import EnvParams
 
 matplotlib.use("Agg")
@@ -60,6 +60,21 @@ def test_the_table_and_the_figure_show_every_row(without_noise):
 def test_bad_noise_is_refused_before_training(d_t, d_r, match):
     with pytest.raises(ValueError, match=match):
         noise_comparison.compare_under_noise(CORRIDOR, d_t, d_r, **TINY)
+
+
+@pytest.mark.parametrize(("n_updates", "trained"), [(None, config.NOISY_UPDATES), (3, 3)])
+def test_the_training_length_is_the_recipes_unless_given(monkeypatch, n_updates, trained):
+    class Trained(Exception):
+        pass
+
+    def record_and_stop(cfg, **_):
+        raise Trained(cfg.n_updates)
+
+    monkeypatch.setattr(noise_comparison, "train", record_and_stop)
+    with pytest.raises(Trained) as stopped:
+        noise_comparison.compare_under_noise(CORRIDOR, 0.0, 0.3, seeds=2, n_updates=n_updates,
+                                             grid=(49, 31), episodes=16)
+    assert stopped.value.args == (trained,)
 
 
 def test_an_empty_figure_is_refused():

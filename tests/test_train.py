@@ -604,9 +604,12 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert config.fast(sensing).algorithm.actor_hidden == (250, 50)
     noisy = dataclasses.replace(preset("linear-I").env, rotational_diffusion=0.3)
     assert config.fast(noisy).algorithm.actor_hidden == (250, 50)
-    # Under noise four times the batch (measured); without noise the recipe's 256 envs.
+    # Under noise four times the batch and twice the updates (measured); without noise the
+    # recipe's 256 envs and 800 updates.
     assert config.fast(noisy).algorithm.n_envs == config.NOISY_ENVS == 1024
-    assert fast_cfg.algorithm.n_envs == 256
+    assert config.fast(noisy).n_updates == config.NOISY_UPDATES == 1600
+    assert (fast_cfg.algorithm.n_envs, fast_cfg.n_updates) == (256, 800)
+    assert config.fast(noisy, n_updates=40).n_updates == 40
     assert config.fast(noisy, n_envs=64).algorithm.n_envs == 64
     # The greedy heading: nearest the mean in the fast recipe, with or without noise; the mode
     # in the paper recipe.
