@@ -97,7 +97,8 @@ def compare_under_noise(
         translational_diffusion: D_t (>= 0).
         rotational_diffusion: D_r (>= 0).
         seeds: seeds of the fast recipe's training (>= 1).
-        n_updates: its updates (>= 1); None: the recipe's (``config.NOISY_UPDATES``).
+        n_updates: its updates (>= 1); None: the fast recipe's for the environment with
+            this noise (``config.NOISY_UPDATES`` under noise, 800 without).
         grid: nodes per side of the chains (``optimal.stochastic``).
         episodes: flights per policy (>= 2).
         plan: the deterministic optimum on the same grid, if already solved (``stochastic``

@@ -235,11 +235,10 @@ def _advanced(runner: RunnerState, key: Array, pool, stats: UpdateStats, actor,
     )
 
 
-def _epochs(runner: RunnerState, batch, cfg: TrainConfig, optimise) -> tuple:
+def _epochs(actor, critic, batch, cfg: TrainConfig, optimise) -> tuple:
     """(actor, critic) after ``algorithm.epochs`` steps of ``optimise(nets, actor, critic,
     batch, cfg)`` on the batch."""
     nets = cell_batch.networks_for(cfg)
-    actor, critic = runner.actor, runner.critic
     for _ in range(cfg.algorithm.epochs):
         actor, critic = optimise(nets, actor, critic, batch, cfg)
     return actor, critic
@@ -248,7 +247,8 @@ def _epochs(runner: RunnerState, batch, cfg: TrainConfig, optimise) -> tuple:
 def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
     key, batch, pool, stats = _collect(runner, cfg, axes)
     optimise = functools.partial(optimiser.optimise, axes=axes)
-    return _advanced(runner, key, pool, stats, *_epochs(runner, batch, cfg, optimise)), stats
+    actor, critic = _epochs(runner.actor, runner.critic, batch, cfg, optimise)
+    return _advanced(runner, key, pool, stats, actor, critic), stats
 
 
 def _update_seed_after_seed(runners: RunnerState,
@@ -256,7 +256,8 @@ def _update_seed_after_seed(runners: RunnerState,
     """``_update`` of every seed: the rollouts vmapped, the optimiser seed after seed."""
     key, batch, pool, stats = jax.vmap(functools.partial(_collect, axes=(_SEED,)),
                                        in_axes=(0, None), axis_name=_SEED)(runners, cfg)
-    actor, critic = _epochs(runners, batch, cfg, optimiser.optimise_seed_after_seed)
+    actor, critic = _epochs(runners.actor, runners.critic, batch, cfg,
+                            optimiser.optimise_seed_after_seed)
     return _advanced(runners, key, pool, stats, actor, critic), stats
 
 

@@ -100,13 +100,6 @@ def whole_update(seeds: int, updates: int, skip_optimiser: bool = False, start=N
         jax.clear_caches()
 
 
-class _Networks(NamedTuple):
-    """The two networks' states, as ``training._epochs`` reads them from a runner."""
-
-    actor: optimiser.NetworkState
-    critic: optimiser.NetworkState
-
-
 class OptimiserStep(NamedTuple):
     """The optimiser's share of an update on one fixed batch (all of an update's epochs)."""
 
@@ -138,7 +131,7 @@ def _time_optimiser(cfg, runner, updates: int, seed_after_seed: bool) -> Optimis
                 else functools.partial(optimiser.optimise, axes=_SEED))
 
     def epochs_of(actor, critic, batch):
-        return training._epochs(_Networks(actor, critic), batch, cfg, optimise)
+        return training._epochs(actor, critic, batch, cfg, optimise)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def steps(states, batch):
