@@ -84,6 +84,35 @@ def test_paper_screen_rates_stage_labels_departures_and_reflies_every_seed():
         assert len(row["reflown_gaps"]) == 2 and row["episodes"] == 40
 
 
+def test_paper_recipe_continues_a_stopped_run_and_lengthens_a_finished_one(tmp_path):
+    import dataclasses
+
+    import apnjax
+
+    recipe = _script("paper_recipe")
+    linear = apnjax.preset("linear-I")
+    small = dataclasses.replace(linear, env=dataclasses.replace(
+        linear.env, domain=(-0.15, 0.65, -0.15, 0.65), target=(0.5, 0.5), resolution=(8, 8),
+        max_steps=12))
+    cfg = config.paper(small, n_updates=4, curve_every=2)
+    folder = tmp_path / "run"
+    whole = recipe.run("linear-I", tmp_path / "whole", seeds=2, cfg=cfg)
+    # Stopped after its first curve point (any time limit ends there), then continued.
+    first = recipe.run("linear-I", folder, seeds=2, time_limit=1e-9, cfg=cfg)
+    assert int(first.state.update[0]) == 2
+    continued = recipe.run("linear-I", folder, seeds=2, cfg=cfg)
+    np.testing.assert_array_equal(continued.curves.greedy_time, whole.curves.greedy_time)
+    longer = recipe.run("linear-I", folder, seeds=2, length=2.0, cfg=cfg)
+    assert longer.config.n_updates == 8
+    np.testing.assert_array_equal(np.asarray(longer.curves.update)[0], [2, 4, 6, 8])
+    assert apnjax.load(tmp_path / "run.apnjax").config.n_updates == 8
+    figures = recipe.report(longer)
+    assert figures["updates"] == 8 and figures["live_steps_per_s"] > 0
+    for policy in ("final", "best"):
+        assert len(figures[policy]["gaps"]) == 2
+        assert figures[policy]["arrive"] == sum(np.isfinite(figures[policy]["gaps"]))
+
+
 @pytest.mark.slow
 def test_paper_profile_times_an_update_and_its_optimiser_step():
     profile = _script("paper_profile")

@@ -1,0 +1,137 @@
+"""The paper recipe on one preset at Table B.1's length (or a multiple), checkpointed (issue 11).
+
+Trains ``config.paper(preset(NAME))`` for 20 seeds with a checkpoint about every tenth of the
+run, printing every curve point; run again with the same ``--dir`` to continue a run that was
+stopped (``--time-limit``) or killed, or with a larger ``--length`` to train a finished run
+further at the same constant rates. At the end it flies every seed's final and kept ("best")
+greedy policy again at 16x the substeps and prints the arrivals and the gaps to the exact
+ball optimum, and the live agent-steps per second over the whole run.
+
+    python benchmarks/paper_recipe.py linear-I --dir runs/paper-linear-I
+    python benchmarks/paper_recipe.py linear-I --dir runs/paper-linear-I --length 2
+    python benchmarks/paper_recipe.py --report runs/paper-linear-I.apnjax
+
+A paper-length linear-I run at 20 seeds takes more than an hour on a 2-core CPU
+(BENCHMARKS.md, "The paper recipe at 20 seeds").
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import apnjax
+from apnjax import config, optimal, storage
+
+
+def _log(started: float):
+    def log(point) -> None:
+        times = np.asarray(point.greedy_time)
+        reached = np.asarray(point.greedy_reached)
+        print(f"{time.perf_counter() - started:8.0f} s  update "
+              f"{int(np.asarray(point.update).ravel()[0]):7d}  greedy {reached.sum()}/"
+              f"{reached.size}  median {np.median(times):.4f}  best {times.min():.4f}  "
+              f"sampled success {np.nanmean(point.success_rate):.3f}  mean episode "
+              f"{np.nanmean(point.mean_length):.1f}", flush=True)
+    return log
+
+
+def run(name: str, folder, seeds: int = 20, key: int = 0, length: float = 1.0,
+        time_limit: float | None = None, checkpoint_every: int | None = None,
+        cfg: config.TrainConfig | None = None):
+    """Trains (or continues, from ``folder``'s newest checkpoint) the paper recipe.
+
+    Args:
+        name: the preset.
+        folder: the checkpoint folder; the finished result is also saved beside it as
+            ``FOLDER.apnjax``.
+        seeds, key: as ``apnjax.train``'s.
+        length: the run's length as a multiple of Table B.1's (rounded to whole curve
+            points); a finished run is continued to a larger one.
+        time_limit: stop after the first curve point this many seconds in (continue later).
+        checkpoint_every: updates between checkpoints (default: about a tenth of the run;
+            one is also written when the run stops).
+        cfg: the configuration instead of ``config.paper(preset(name))`` (tests).
+
+    Returns:
+        The ``TrainResult`` so far.
+    """
+    folder = Path(folder)
+    cfg = config.paper(apnjax.preset(name)) if cfg is None else cfg
+    n_updates = cfg.curve_every * max(1, round(length * cfg.n_updates / cfg.curve_every))
+    log = _log(time.perf_counter())
+    if storage.checkpoints(folder):
+        earlier = storage.load(storage.latest_checkpoint(folder))
+        if n_updates > earlier.config.n_updates:
+            earlier = earlier._replace(config=config.replace(earlier.config,
+                                                             n_updates=n_updates))
+        result = apnjax.resume(earlier, progress=False, time_limit=time_limit,
+                               checkpoint_dir=folder, checkpoint_every=checkpoint_every,
+                               on_curve=log)
+    else:
+        result = apnjax.train(config.replace(cfg, n_updates=n_updates), seeds=seeds, key=key,
+                              progress=False, time_limit=time_limit, checkpoint_dir=folder,
+                              checkpoint_every=checkpoint_every, on_curve=log)
+    apnjax.save(result, folder.with_suffix(".apnjax"))
+    return result
+
+
+def report(result) -> dict:
+    """Re-flies the final and the kept greedy policies; prints and returns the figures."""
+    env = result.config.env
+    exact = optimal.exact(env.field, env.start, env.target, v0=env.v0, radius=env.target_radius)
+    curves = result.curves
+    updates = np.asarray(curves.update)[0]
+    reached = np.asarray(curves.greedy_reached)
+    first = [int(updates[np.argmax(row)]) if row.any() else None for row in reached]
+    seconds = float(np.asarray(result.wall_seconds)[-1])
+    live_steps = float(np.asarray(curves.agent_steps)[:, -1].sum())
+    figures = dict(reference=float(exact.time), updates=int(updates[-1]), seconds=seconds,
+                   live_steps_per_s=live_steps / seconds, first_greedy_arrival=first)
+    print(f"T* = {float(exact.time):.4f}; {updates[-1]} updates in {seconds:.0f} s, "
+          f"{live_steps / seconds:,.0f} live agent-steps/s over the run; first greedy "
+          f"arrivals (updates): {first}")
+    for policy in ("final", "best"):
+        flown = apnjax.evaluate(result, reference=exact, policy=policy)
+        gaps = 100 * np.asarray(flown.relative_time_gap)
+        arrive = np.isfinite(gaps)
+        median = float(np.median(gaps))
+        figures[policy] = dict(arrive=int(arrive.sum()), median_gap=median,
+                               best_gap=float(gaps.min()),
+                               within_3=int(np.sum(gaps <= 3)), within_5=int(np.sum(gaps <= 5)),
+                               gaps=np.sort(gaps).tolist(), steps=np.sort(flown.steps).tolist())
+        print(f"{policy}: {arrive.sum()}/{arrive.size} arrive re-flown, median gap "
+              f"{median:+.2f}%, best {gaps.min():+.2f}%, within 3%: {np.sum(gaps <= 3)}, "
+              f"within 5%: {np.sum(gaps <= 5)}")
+        print(f"  gaps (%): {np.round(np.sort(gaps), 2).tolist()}")
+        print(f"  steps: {np.sort(flown.steps).tolist()}")
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("preset", nargs="?", default="linear-I")
+    parser.add_argument("--dir", help="checkpoint folder (continued if it holds checkpoints)")
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--key", type=int, default=0)
+    parser.add_argument("--length", type=float, default=1.0,
+                        help="the run's length as a multiple of Table B.1's")
+    parser.add_argument("--time-limit", type=float, default=None, help="seconds")
+    parser.add_argument("--checkpoint-every", type=int, default=None, help="updates")
+    parser.add_argument("--report", help="only report on this saved result")
+    args = parser.parse_args()
+    if args.report:
+        report(apnjax.load(args.report))
+        return
+    if not args.dir:
+        parser.error("--dir is needed to train")
+    result = run(args.preset, args.dir, args.seeds, args.key, args.length, args.time_limit,
+                 args.checkpoint_every)
+    report(result)
+
+
+if __name__ == "__main__":
+    main()
