@@ -39,7 +39,7 @@ def _log(started: float):
     return log
 
 
-def run(name: str, folder, seeds: int = 20, key: int = 0, length: float = 1.0,
+def run(name: str, folder, seeds: int = 20, key: int = 0, length: float | None = None,
         time_limit: float | None = None, checkpoint_every: int | None = None,
         cfg: config.TrainConfig | None = None):
     """Trains (or continues, from ``folder``'s newest checkpoint) the paper recipe.
@@ -50,7 +50,8 @@ def run(name: str, folder, seeds: int = 20, key: int = 0, length: float = 1.0,
             ``FOLDER.apnjax``.
         seeds, key: as ``apnjax.train``'s.
         length: the run's length as a multiple of Table B.1's (rounded to whole curve
-            points); a finished run is continued to a larger one.
+            points); a finished run is continued to a larger one. None: Table B.1's for a
+            new run, the planned length for one the folder holds.
         time_limit: stop after the first curve point this many seconds in (continue later).
         checkpoint_every: updates between checkpoints (default: about a tenth of the run;
             one is also written when the run stops).
@@ -58,14 +59,23 @@ def run(name: str, folder, seeds: int = 20, key: int = 0, length: float = 1.0,
 
     Returns:
         The ``TrainResult`` so far.
+
+    Raises:
+        ValueError: a ``length`` shorter than the run the folder holds was planned.
     """
     folder = Path(folder)
     cfg = config.paper(apnjax.preset(name)) if cfg is None else cfg
-    n_updates = cfg.curve_every * max(1, round(length * cfg.n_updates / cfg.curve_every))
+    n_updates = cfg.curve_every * max(1, round((1.0 if length is None else length)
+                                               * cfg.n_updates / cfg.curve_every))
     log = _log(time.perf_counter())
     if storage.checkpoints(folder):
         earlier = storage.load(storage.latest_checkpoint(folder))
-        if n_updates > earlier.config.n_updates:
+        planned = earlier.config.n_updates
+        if length is not None and n_updates < planned:
+            raise ValueError(f"length {length} is {n_updates} updates, shorter than the "
+                             f"{planned} the run in {folder} was planned for; give at least "
+                             f"{planned / cfg.n_updates:g} or leave it out")
+        if n_updates > planned:
             earlier = earlier._replace(config=config.replace(earlier.config,
                                                              n_updates=n_updates))
         result = apnjax.resume(earlier, progress=False, time_limit=time_limit,
@@ -117,8 +127,9 @@ def main() -> None:
     parser.add_argument("--dir", help="checkpoint folder (continued if it holds checkpoints)")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--key", type=int, default=0)
-    parser.add_argument("--length", type=float, default=1.0,
-                        help="the run's length as a multiple of Table B.1's")
+    parser.add_argument("--length", type=float, default=None,
+                        help="the run's length as a multiple of Table B.1's (default: 1 for "
+                             "a new run, the planned length for a continued one)")
     parser.add_argument("--time-limit", type=float, default=None, help="seconds")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="updates")
     parser.add_argument("--report", help="only report on this saved result")

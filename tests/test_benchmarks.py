@@ -106,6 +106,8 @@ def test_paper_recipe_continues_a_stopped_run_and_lengthens_a_finished_one(tmp_p
     assert longer.config.n_updates == 8
     np.testing.assert_array_equal(np.asarray(longer.curves.update)[0], [2, 4, 6, 8])
     assert apnjax.load(tmp_path / "run.apnjax").config.n_updates == 8
+    with pytest.raises(ValueError, match="shorter than the 8"):
+        recipe.run("linear-I", folder, seeds=2, length=1.0, cfg=cfg)
     figures = recipe.report(longer)
     assert figures["updates"] == 8 and figures["live_steps_per_s"] > 0
     for policy in ("final", "best"):

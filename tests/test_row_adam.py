@@ -56,26 +56,35 @@ def test_it_chains_like_any_optax_transformation():
     np.testing.assert_allclose(updates, -0.1, rtol=1e-5)
 
 
-def _dense_zero_gradient_steps(rows, mu, nu, first, last, schedule):
+def _dense_zero_gradient_steps(rows, mu, nu, first, last, schedule, eps=1e-8):
     """NumPy: dense Adam (optax's arithmetic) from step ``first`` to ``last`` with g = 0."""
     rows, mu, nu = (np.asarray(x, np.float64) for x in (rows, mu, nu))
     for step in range(first, last + 1):
         mu, nu = 0.9 * mu, 0.999 * nu
         mu_hat, nu_hat = mu / (1 - 0.9 ** (step + 1)), nu / (1 - 0.999 ** (step + 1))
-        rows = rows - float(schedule(step)) * mu_hat / (np.sqrt(nu_hat) + 1e-8)
+        rows = rows - float(schedule(step)) * mu_hat / (np.sqrt(nu_hat) + eps)
     return rows, mu, nu
 
 
+@pytest.mark.parametrize("eps", [1e-8, 1e-4])
 @pytest.mark.parametrize(("written", "now"), [(0, 1), (0, 2), (3, 40), (-1, 7), (150, 700)])
-def test_caught_up_rows_equal_dense_adam_steps_with_zero_gradient(written, now):
+def test_caught_up_rows_equal_dense_adam_steps_with_zero_gradient(written, now, eps):
     schedule = optax.linear_schedule(1e-2, 2e-3, 500)
     future = future_rates(schedule, 500)
     rows = _grads(1, (3, 5))
     mu = 0.1 * _grads(2, (3, 5)) * (written >= 0)
     nu = (0.05 * _grads(3, (3, 5))) ** 2 * (written >= 0)
-    got = caught_up(rows, mu, nu, jnp.full(3, written), future, jnp.int32(now))
-    expected = _dense_zero_gradient_steps(rows, mu, nu, written + 1, now - 1, schedule)
-    for g, e in zip(got, expected, strict=True):
+    got = caught_up(rows, mu, nu, jnp.full(3, written), future, jnp.int32(now), eps=eps)
+    expected = _dense_zero_gradient_steps(rows, mu, nu, written + 1, now - 1, schedule, eps)
+    if eps == 1e-8:
+        for g, e in zip(got, expected, strict=True):
+            np.testing.assert_allclose(g, e, rtol=2e-5, atol=1e-8)
+        return
+    # The eps term of every missed step is taken at the first (row_adam's docstring): with an
+    # eps near the moments' root the catch-up is exact to a small part of the rows' move.
+    moved = np.abs(expected[0] - np.asarray(rows)).max()
+    np.testing.assert_allclose(got[0], expected[0], rtol=0, atol=2e-3 * moved)
+    for g, e in zip(got[1:], expected[1:], strict=True):
         np.testing.assert_allclose(g, e, rtol=2e-5, atol=1e-8)
 
 
@@ -91,12 +100,13 @@ def test_future_rates_are_linear_in_the_rate():
         np.testing.assert_allclose(a, b, rtol=1e-5)
 
 
-def test_adam_step_is_optax_adam():
+@pytest.mark.parametrize("eps", [1e-8, 0.05])
+def test_adam_step_is_optax_adam(eps):
     rows, grads = _grads(7, (4, 3)), _grads(8, (4, 3))
     mu, nu = 0.1 * _grads(9, (4, 3)), 0.01 * _grads(10, (4, 3)) ** 2
     state = optax.ScaleByAdamState(jnp.int32(5), mu, nu)
-    updates, state = optax.scale_by_adam().update(grads, state)
-    got_rows, got_mu, got_nu = adam_step(rows, mu, nu, grads, jnp.int32(5), 0.01)
+    updates, state = optax.scale_by_adam(eps=eps).update(grads, state)
+    got_rows, got_mu, got_nu = adam_step(rows, mu, nu, grads, jnp.int32(5), 0.01, eps)
     np.testing.assert_allclose(got_rows, rows - 0.01 * updates, rtol=1e-6)
     np.testing.assert_allclose(got_mu, state.mu, rtol=1e-6)
     np.testing.assert_allclose(got_nu, state.nu, rtol=1e-6)

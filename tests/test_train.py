@@ -330,12 +330,12 @@ def _settled(cfg, states):
         *states)
 
 
-@pytest.mark.parametrize("clip", [None, 0.05])
-def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
+@pytest.mark.parametrize(("clip", "eps"), [(None, 1e-8), (0.05, 1e-8), (None, 1e-3)])
+def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip, eps):
     env_params = dataclasses.replace(SMALL, resolution=(3, 3), max_steps=12)
     dense = config.paper(env_params, **{**TINY, "row_chunk": 4}, row_updates="dense",
                          max_grad_norm=clip, actor_lr=1e-2, critic_lr=1e-2,
-                         final_lr_fraction=0.5)
+                         final_lr_fraction=0.5, adam_eps=eps)
     deferred = config.replace(dense, row_updates="deferred")
     visits = [[0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2], [0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1],
               [5, 5, 5, 5, 5, 5, 5, 5, 5, 5, 5, 5], [2, 3, 2, 3, 2, 3, 2, 3, 2, 3, 2, 3],
@@ -347,14 +347,25 @@ def test_deferred_rows_equal_dense_adam_when_rows_are_skipped(clip):
         deferred_states = _one_step(deferred, batch, deferred_states)
         settled = _settled(deferred, deferred_states)
         for d, z in zip(dense_states, settled, strict=True):
-            # Clipped, some gradients are as small as Adam's eps (1e-8), where the deferred
-            # steps take eps at a row's first missed step: up to 0.2% of a step (lr 1e-2).
-            _leaves_close(d.params, z.params, rtol=2e-5, atol=1e-7 if clip is None else 2e-5)
+            # Clipped, some gradients are as small as Adam's eps, where the deferred steps
+            # take eps at a row's first missed step: up to 0.2% of a step (lr 1e-2). An eps
+            # of 1e-3 is near the moments' root while the bias corrections still change
+            # fast: up to 6% of a step here over the five batches (10%: the tolerance),
+            # against 43% after the first batch if the catch-up ignored the eps.
+            atol = 1e-3 if eps != 1e-8 else 1e-7 if clip is None else 2e-5
+            _leaves_close(d.params, z.params, rtol=2e-5, atol=atol)
             dense_mu = networks.table(optax.tree_utils.tree_get(d.opt_state, "mu"))
             # float32 sums in another order: an entry near zero may differ by ~1e-8 (seen on
             # one AMD EPYC), so the absolute tolerance is scaled to the table's entries.
-            np.testing.assert_allclose(z.table_moments.mu, dense_mu, rtol=1e-5,
-                                       atol=1e-6 * float(np.abs(dense_mu).max()))
+            # (With eps 1e-3 the gradients are taken at rows that differ as above.)
+            scale = 1.0 if eps == 1e-8 else 100.0
+            np.testing.assert_allclose(z.table_moments.mu, dense_mu, rtol=1e-5 * scale,
+                                       atol=1e-6 * scale * float(np.abs(dense_mu).max()))
+    if eps != 1e-8:  # the eps reached the optimiser: the default's steps differ
+        default = _one_step(config.replace(dense, adam_eps=1e-8), batches[0], None)
+        first = _one_step(dense, batches[0], None)
+        assert not np.allclose(networks.table(default[0].params),
+                               networks.table(first[0].params), rtol=1e-4, atol=0)
     # Rows 6-8 were skipped for three steps: dense momentum moved them, and so did deferred.
     lazy_states = None
     for batch in batches[:4]:
@@ -641,6 +652,7 @@ def test_each_algorithm_has_its_own_settings():
         ({"n_updates": 10, "curve_every": 3}, "curve_every"),
         ({"episode_slots": 20}, "episode_slots"),
         ({"discount": 1.5}, "discount"),
+        ({"adam_eps": 0.0}, "adam_eps"),
         ({"actor_lr": -1.0}, "actor_lr"),
         ({"mode": "slow"}, "no setting mode"),
         ({"row_updates": "sparse"}, "row_updates"),

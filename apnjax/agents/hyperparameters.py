@@ -30,6 +30,11 @@ class Hyperparameters:
         final_lr_fraction: both learning rates decay linearly to this fraction of their
             initial value over the run's Adam steps (1.0: constant).
         discount: the discount of returns, in (0, 1].
+        adam_eps: Adam's eps, added to the root of the second moment (> 0; PyTorch's and
+            optax's default 1e-8, which the paper does not state). Below a gradient scale of
+            about eps Adam stops dividing by it, so a larger eps keeps the step of a weight
+            whose gradient is tiny (a saturated or rarely visited cell) proportional to that
+            gradient instead of about the learning rate.
         entropy_coef: weight of the entropy bonus (>= 0; paper: 0).
         exploring_starts: the fraction of training episodes that start at a point drawn
             uniformly over the domain instead of ``env.start`` (in [0, 1]; paper: 0). A
@@ -56,6 +61,7 @@ class Hyperparameters:
     critic_lr: Any = 2e-4
     final_lr_fraction: Any = 1.0
     discount: Any = 0.99
+    adam_eps: Any = 1e-8
     entropy_coef: Any = 0.0
     exploring_starts: Any = 0.0
     max_grad_norm: float | None = static(default=None)
@@ -79,6 +85,7 @@ class Hyperparameters:
             _checks.positive(name, getattr(self, name))
         _checks.in_range("final_lr_fraction", self.final_lr_fraction, 0.0, 1.0, open_low=True)
         _checks.in_range("discount", self.discount, 0.0, 1.0, open_low=True)
+        _checks.positive("adam_eps", self.adam_eps)
         _checks.in_range("entropy_coef", self.entropy_coef, 0.0, float("inf"))
         _checks.in_range("exploring_starts", self.exploring_starts, 0.0, 1.0)
 

@@ -61,7 +61,7 @@ class CellDense(nn.Module):
 
 
 # What the "deferred" collection of a network's variables holds (``optimiser.current``).
-DEFERRED = ("mu", "nu", "last", "future", "step", "rate")
+DEFERRED = ("mu", "nu", "last", "future", "step", "rate", "eps")
 
 
 def deferred_rows(rows: Array, cells: Array, deferred) -> Array:
@@ -71,7 +71,7 @@ def deferred_rows(rows: Array, cells: Array, deferred) -> Array:
     caught, _, _ = row_adam.caught_up(
         rows.reshape(flat.shape[0], -1), jnp.take(deferred["mu"], flat, axis=0),
         jnp.take(deferred["nu"], flat, axis=0), jnp.take(deferred["last"], flat),
-        deferred["future"], deferred["step"], deferred["rate"])
+        deferred["future"], deferred["step"], deferred["rate"], deferred["eps"])
     return caught.reshape(rows.shape)
 
 

@@ -71,7 +71,8 @@ def _schedule(learning_rate, cfg: TrainConfig):
 
 def _optimizer(learning_rate, cfg: TrainConfig, clip: bool) -> optax.GradientTransformation:
     """Adam with the run's decaying rate; clipped to ``max_grad_norm`` if ``clip``."""
-    adam = optax.adam(_schedule(learning_rate, cfg))  # b1 0.9, b2 0.999, eps 1e-8 (PyTorch's)
+    # b1 0.9, b2 0.999 (PyTorch's); eps 1e-8 unless the algorithm says otherwise.
+    adam = optax.adam(_schedule(learning_rate, cfg), eps=cfg.algorithm.adam_eps)
     if not clip or cfg.algorithm.max_grad_norm is None:
         return adam
     return optax.chain(optax.clip_by_global_norm(cfg.algorithm.max_grad_norm), adam)
@@ -137,7 +138,8 @@ def current(state: NetworkState, learning_rate, cfg: TrainConfig):
         return state.params
     moments = state.table_moments
     deferred = {"mu": moments.mu, "nu": moments.nu, "last": moments.last,
-                "future": moments.future, "step": state.step, "rate": learning_rate}
+                "future": moments.future, "step": state.step, "rate": learning_rate,
+                "eps": cfg.algorithm.adam_eps}
     return {**state.params, "deferred": {"lookup": deferred}}
 
 
@@ -154,7 +156,8 @@ def settle(state: NetworkState, learning_rate, cfg: TrainConfig) -> NetworkState
         return state
     moments = state.table_moments
     kernel, mu, nu = row_adam.caught_up(networks.table(state.params), moments.mu, moments.nu,
-                                        moments.last, moments.future, state.step, learning_rate)
+                                        moments.last, moments.future, state.step, learning_rate,
+                                        cfg.algorithm.adam_eps)
     moments = moments._replace(mu=mu, nu=nu, last=jnp.full_like(moments.last, state.step - 1))
     return state._replace(params=networks.with_table(state.params, kernel),
                           table_moments=moments)
@@ -206,7 +209,7 @@ def _held_rows(state: NetworkState, cells: Array, learning_rate,
     moments = state.table_moments
     return HeldRows(*row_adam.caught_up(kernel[safe], moments.mu[safe], moments.nu[safe],
                                         moments.last[safe], moments.future, state.step,
-                                        learning_rate))
+                                        learning_rate, cfg.algorithm.adam_eps))
 
 
 def _write_rows(state: NetworkState, visited: Array, held: HeldRows, row_grads: Array,
@@ -218,11 +221,12 @@ def _write_rows(state: NetworkState, visited: Array, held: HeldRows, row_grads: 
     rate = _schedule(learning_rate, cfg)(step)
     kernel = networks.table(state.params)
     if cfg.algorithm.row_updates == "lazy":
-        updates, moments = scale_by_row_adam().update(row_grads * scale, moments, rows=visited,
-                                                      count=step)
+        updates, moments = scale_by_row_adam(eps=cfg.algorithm.adam_eps).update(
+            row_grads * scale, moments, rows=visited, count=step)
         new_rows = held.rows - rate * updates
     else:
-        new_rows, mu, nu = row_adam.adam_step(*held, row_grads * scale, step, rate)
+        new_rows, mu, nu = row_adam.adam_step(*held, row_grads * scale, step, rate,
+                                              cfg.algorithm.adam_eps)
         moments = moments._replace(
             mu=moments.mu.at[visited].set(mu, mode="drop"),
             nu=moments.nu.at[visited].set(nu, mode="drop"),

@@ -18,7 +18,10 @@ m / sqrt(v) is fixed while the row is not visited, so the k steps sum to the row
 one number, C(s, n) = rho F_(s+1) - rho^(n-s) F_n with F_t = sum_(u >= t) rho^(u-t) c_u: a
 table of the schedule, computed once (``future_rates``). Reading a row (``caught_up``) applies
 the steps it missed; writing it records the step (``last``). Exact up to eps: the eps term of
-every missed step is taken at its first one (it matters only where sqrt(v) is near eps).
+every missed step is taken at its first one (it matters only where sqrt(v) is near eps: with
+the default 1e-8 a tiny gradient, with a large ``adam_eps`` such as 1e-3 the rows whose
+gradients are of that size, and then only while the bias corrections still change, in the
+first few thousand steps; a few per cent of a step in a test with eps 1e-3).
 """
 
 from __future__ import annotations
@@ -83,7 +86,7 @@ def future_rates(schedule, steps: int) -> Array:
 
 
 def caught_up(rows: Array, mu: Array, nu: Array, last: Array, future: Array, step,
-              rate=1.0) -> tuple[Array, Array, Array]:
+              rate=1.0, eps=EPS) -> tuple[Array, Array, Array]:
     """Rows, moments of (k, width) rows last written at steps ``last`` (k,), brought to the
     state dense Adam has after steps 0 .. ``step`` - 1 (the missed steps had zero gradient).
 
@@ -94,17 +97,17 @@ def caught_up(rows: Array, mu: Array, nu: Array, last: Array, future: Array, ste
     gap = (step - last).astype(jnp.float32)  # >= 1: the row's own step was the last
     catch = (rho * future[jnp.minimum(last + 1, end)]
              - jnp.exp(gap * math.log(rho)) * future[jnp.minimum(step, end)])
-    eps = EPS * jnp.sqrt(1.0 - B2 ** (last + 2).astype(jnp.float32)) / math.sqrt(B2)
+    eps = eps * jnp.sqrt(1.0 - B2 ** (last + 2).astype(jnp.float32)) / math.sqrt(B2)
     rows = rows - (rate * catch)[:, None] * mu / (jnp.sqrt(nu) + eps[:, None])
     missed = gap - 1.0
     return rows, mu * (B1**missed)[:, None], nu * (B2**missed)[:, None]
 
 
 def adam_step(rows: Array, mu: Array, nu: Array, grads: Array, step,
-              learning_rate) -> tuple[Array, Array, Array]:
+              learning_rate, eps=EPS) -> tuple[Array, Array, Array]:
     """Adam step ``step`` (0-based) of (k, width) rows: new rows, mu, nu (``optax``'s Adam)."""
     inner = optax.ScaleByAdamState(count=jnp.asarray(step, jnp.int32), mu=mu, nu=nu)
-    updates, inner = optax.scale_by_adam(b1=B1, b2=B2, eps=EPS).update(grads, inner)
+    updates, inner = optax.scale_by_adam(b1=B1, b2=B2, eps=eps).update(grads, inner)
     return rows - learning_rate * updates, inner.mu, inner.nu
 
 
