@@ -101,8 +101,24 @@ def _panel_size(env: EnvParams, width: float = 4.6) -> tuple[float, float]:
 
 def _policy_figure(runs_dir, name: str, references: Mapping | None) -> Figure:
     result = load_result(runs_dir, name)
+    return policy_figure(result, name, _reference_for(name, result.config.env, references))
+
+
+def policy_figure(result, name: str, reference: Reference | None = None) -> Figure:
+    """Fig. 3a-d's panel for any result: the best seed's greedy heading map, its greedy
+    path and the optimal path (dashed).
+
+    Args:
+        result: a ``TrainResult`` of an environment whose observation is the cell.
+        name: the title's name for the case (e.g. the preset's).
+        reference: the optimal path to draw (default: ``optimal_reference`` of the
+            result's environment).
+
+    Returns:
+        The Figure.
+    """
     env = result.config.env
-    reference = _reference_for(name, env, references)
+    reference = optimal_reference(env) if reference is None else reference
     seed = best_seed(result)
     figure, ax = plt.subplots(figsize=_panel_size(env), constrained_layout=True)
     plot.cell_map(policy_headings(result, seed), env.domain, kind="heading", start=env.start,

@@ -9,7 +9,7 @@ ball optimum, and the live agent-steps per second over the whole run.
 
     python benchmarks/paper_recipe.py linear-I --dir runs/paper-linear-I
     python benchmarks/paper_recipe.py linear-I --dir runs/paper-linear-I --length 2
-    python benchmarks/paper_recipe.py --report runs/paper-linear-I.apnjax
+    python benchmarks/paper_recipe.py linear-I --report runs/paper-linear-I.apnjax --figures docs
 
 A paper-length linear-I run at 20 seeds takes more than an hour on a 2-core CPU
 (BENCHMARKS.md, "The paper recipe at 20 seeds").
@@ -19,12 +19,19 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
 import apnjax
 from apnjax import config, optimal, storage
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from apnjax import figures, plot  # noqa: E402
 
 
 def _log(started: float):
@@ -121,9 +128,55 @@ def report(result) -> dict:
     return figures
 
 
+def draw(result, name: str, folder) -> list[Path]:
+    """Writes the run's Fig. 3-style panel (``paper_fig3_NAME.png``: the best seed's policy
+    map and greedy path over the exact optimum) and its learning curves
+    (``paper_curves_NAME.png``: the median greedy arrival time with the 10-90% band of the
+    arriving seeds, and the fractions of greedy paths and sampled episodes that arrive,
+    against episodes per seed) into ``folder``; returns their paths."""
+    env = result.config.env
+    exact = optimal.exact(env.field, env.start, env.target, v0=env.v0, radius=env.target_radius)
+    stem = name.replace("-", "_")
+    written = figures.write_figure(figures.policy_figure(result, name),
+                                   Path(folder) / f"paper_fig3_{stem}", formats=("png",),
+                                   dpi=110)
+    curves = result.curves
+    episodes = np.asarray(curves.episodes)[0]
+    times = np.asarray(curves.greedy_time, dtype=float)
+    figure, (time_ax, share_ax) = plt.subplots(2, 1, figsize=(5.6, 4.6), sharex=True,
+                                               constrained_layout=True)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        # Points where no seed arrives have no band (all-NaN columns): left empty.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.median(times, axis=0)  # inf while fewer than half the seeds arrive
+        low, high = np.nanpercentile(np.where(np.isfinite(times), times, np.nan), [10, 90],
+                                     axis=0)
+    t_star = float(exact.time)
+    time_ax.plot(episodes, np.where(np.isfinite(median), median, np.nan),
+                 color=plot.OKABE_ITO[4], label=f"median of {times.shape[0]} seeds")
+    time_ax.fill_between(episodes, low, high, color=plot.OKABE_ITO[4], alpha=0.25,
+                         linewidth=0, label="10-90% of arriving seeds")
+    time_ax.axhline(t_star, color="black", ls="--", lw=1, label=f"optimum $T^*$ = {t_star:.3f}")
+    time_ax.axhline(1.03 * t_star, color="grey", ls=":", lw=1, label="+3%")
+    time_ax.set(ylabel="greedy arrival time", ylim=(0.97 * t_star, 1.6 * t_star),
+                title=f"{name}: the paper's A2C at its rates, {times.shape[0]} seeds")
+    time_ax.legend(fontsize=7)
+    share_ax.plot(episodes, np.mean(np.asarray(curves.greedy_reached), axis=0),
+                  color=plot.OKABE_ITO[5], label="greedy paths arriving")
+    share_ax.plot(episodes, np.nanmean(np.asarray(curves.success_rate), axis=0),
+                  color=plot.OKABE_ITO[2], label="sampled episodes arriving")
+    share_ax.set(xlabel="episodes per seed", ylabel="fraction")
+    share_ax.legend(fontsize=7)
+    written += figures.write_figure(figure, Path(folder) / f"paper_curves_{stem}",
+                                    formats=("png",), dpi=110)
+    plt.close("all")
+    return written
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("preset", nargs="?", default="linear-I")
+    parser.add_argument("preset", nargs="?", default="linear-I",
+                        help="the preset to train (with --report: the name in the figures)")
     parser.add_argument("--dir", help="checkpoint folder (continued if it holds checkpoints)")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--key", type=int, default=0)
@@ -133,15 +186,20 @@ def main() -> None:
     parser.add_argument("--time-limit", type=float, default=None, help="seconds")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="updates")
     parser.add_argument("--report", help="only report on this saved result")
+    parser.add_argument("--figures", help="also draw the run's panel and curves into this "
+                                          "folder")
     args = parser.parse_args()
     if args.report:
-        report(apnjax.load(args.report))
-        return
-    if not args.dir:
+        result = apnjax.load(args.report)
+    elif not args.dir:
         parser.error("--dir is needed to train")
-    result = run(args.preset, args.dir, args.seeds, args.key, args.length, args.time_limit,
-                 args.checkpoint_every)
+    else:
+        result = run(args.preset, args.dir, args.seeds, args.key, args.length,
+                     args.time_limit, args.checkpoint_every)
     report(result)
+    if args.figures:
+        for path in draw(result, args.preset, args.figures):
+            print(f"wrote {path}")
 
 
 if __name__ == "__main__":

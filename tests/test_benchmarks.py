@@ -113,6 +113,11 @@ def test_paper_recipe_continues_a_stopped_run_and_lengthens_a_finished_one(tmp_p
     for policy in ("final", "best"):
         assert len(figures[policy]["gaps"]) == 2
         assert figures[policy]["arrive"] == sum(np.isfinite(figures[policy]["gaps"]))
+    written = recipe.draw(longer, "linear-I", tmp_path / "figures")
+    assert [path.name for path in written] == ["paper_fig3_linear_I.png",
+                                               "paper_curves_linear_I.png"]
+    for path in written:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow

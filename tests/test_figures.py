@@ -115,7 +115,15 @@ def test_fig3a_draws_policy_map_best_path_and_dashed_exact_optimum(runs):
     # The background is the best seed's greedy heading in every cell, cells as in apnjax.env.
     image = ax.get_images()[0].get_array()
     np.testing.assert_allclose(image.T, np.mod(analysis.policy_headings(result, seed), 2 * np.pi))
+    # The same panel from the result itself (no runs directory), its reference computed.
+    direct = figures.policy_figure(result, "linear-I")
+    (direct_ax,) = _main_axes(direct)
+    for style in ("-", "--"):
+        for drawn, again in zip(_lines(ax, style), _lines(direct_ax, style), strict=True):
+            np.testing.assert_allclose(again.get_xydata(), drawn.get_xydata(), atol=1e-9)
+    np.testing.assert_array_equal(direct_ax.get_images()[0].get_array(), image)
     plt.close(figure)
+    plt.close(direct)
 
 
 def test_policy_and_value_maps_are_the_networks_on_every_cell(runs):
