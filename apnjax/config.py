@@ -60,8 +60,8 @@ class TrainConfig:
             evaluation); must divide ``n_updates``. Also the granularity of progress reports.
         greedy: how the deterministic policy (the curves' greedy paths, the policy a run
             keeps, ``apnjax.evaluate``) reads a heading from each cell's policy, one of
-            ``GREEDY_RULES``: ``"mode"``, the most probable heading (the paper recipe's), or
-            ``"mean"``, the heading nearest the policy's mean direction.
+            ``GREEDY_RULES``: ``"mode"``, the most probable heading (the default), or
+            ``"mean"``, the heading nearest the policy's mean direction (both recipes').
         seed_optimiser: how ``train`` runs the optimiser over its seeds, one of
             ``SEED_OPTIMISERS``: ``"vmap"``, all seeds together, each running as many
             chunks of distinct cells as the seed that visited the most; ``"loop"``, seed
@@ -165,6 +165,14 @@ def paper(env, **changes) -> TrainConfig:
     (``row_updates="deferred"``: equal to ``"dense"`` up to Adam's eps, about 3x faster;
     ``"dense"`` itself with continuous headings, whose batch is kept sample by sample).
 
+    The greedy policy reads each cell's heading nearest its policy's mean direction
+    (``greedy="mean"``; inferred, measured: the SI does not say how it read its paths). The
+    rule changes what a run judges, not what it learns. Read from the same final parameters
+    of 20-seed runs at Table B.1's length, shear-II's greedy paths arrive 20/20 at a median
+    of +0.71% by the mean and 14/20 at +1.86% by the most probable heading, whose misses pass
+    beside the target; linear-I's +4.49% by the mean against +5.78% (BENCHMARKS.md, "The
+    paper recipe at 20 seeds on shear-II").
+
     Args:
         env: an ``EnvParams``, or a ``Preset``: then the run is the paper's training length
             (Table B.1), ``training_episodes / episodes_per_update`` updates, and running out
@@ -183,8 +191,8 @@ def paper(env, **changes) -> TrainConfig:
     # Deferred rows: the paper's (PyTorch's) dense Adam, at the cost of the visited rows; a
     # batch kept per sample (continuous headings) has no visited rows: plain dense Adam.
     row_updates = "dense" if per_sample(_env(env)) else "deferred"
-    cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C(row_updates=row_updates)),
-                  **changes)
+    cfg = replace(TrainConfig(env=_env(env), algorithm=EpisodicA2C(row_updates=row_updates),
+                              greedy="mean"), **changes)
     if isinstance(env, Preset) and "n_updates" not in length:
         # Table B.1 counts episodes: the updates follow from the episodes per update.
         n_updates = max(1, round(env.training_episodes / cfg.algorithm.episodes_per_update))

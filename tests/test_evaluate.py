@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train import OPTIMAL_TIME, SMALL, TINY, _fast
+from test_train import OPTIMAL_TIME, SMALL, TINY, _fast, _paper
 
 from apnjax import config, evaluation, training
 from apnjax.agents import cell_batch, networks, policy_head
@@ -76,6 +76,16 @@ def test_evaluating_a_training_result_repeats_its_greedy_paths():
                                   result.greedy.positions)
     kept = evaluation.evaluate(by_mean, policy="best").arrival_time
     np.testing.assert_allclose(kept, np.min(by_mean.curves.greedy_time, axis=1))
+
+
+def test_the_greedy_rule_does_not_change_what_the_paper_recipe_learns():
+    by_mean = training.train(_paper(), seeds=2, progress=False)
+    assert by_mean.config.greedy == "mean"  # the paper recipe's read-out (inferred, measured)
+    by_mode = training.train(_paper(greedy="mode"), seeds=2, progress=False)
+    chex.assert_trees_all_equal(by_mean.params, by_mode.params)
+    np.testing.assert_array_equal(evaluation.evaluate(by_mean, greedy="mode").path,
+                                  by_mode.greedy.positions)
+    np.testing.assert_array_equal(evaluation.evaluate(by_mean).path, by_mean.greedy.positions)
 
 
 def test_bare_parameters_need_a_config():

@@ -622,10 +622,10 @@ def test_recipes_give_the_paper_and_fast_configs():
     assert (fast_cfg.algorithm.n_envs, fast_cfg.n_updates) == (256, 800)
     assert config.fast(noisy, n_updates=40).n_updates == 40
     assert config.fast(noisy, n_envs=64).algorithm.n_envs == 64
-    # The greedy heading: nearest the mean in the fast recipe, with or without noise; the mode
-    # in the paper recipe.
+    # The greedy heading: nearest the mean in both recipes, with or without noise.
     assert (fast_cfg.greedy, config.fast(noisy).greedy, paper_cfg.greedy) == ("mean", "mean",
-                                                                             "mode")
+                                                                             "mean")
+    assert config.paper(preset("linear-I"), greedy="mode").greedy == "mode"
     assert config.fast(preset("linear-I"), greedy="mode").greedy == "mode"
     assert config.fast(preset("linear-I"), actor_hidden=(250, 50)).algorithm.actor_hidden == (
         250, 50)
