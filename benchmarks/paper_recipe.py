@@ -27,6 +27,7 @@ import numpy as np
 
 import apnjax
 from apnjax import config, optimal, storage
+from apnjax.agents.policy_head import GREEDY_RULES
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -96,8 +97,9 @@ def run(name: str, folder, seeds: int = 20, key: int = 0, length: float | None =
     return result
 
 
-def report(result) -> dict:
-    """Re-flies the final and the kept greedy policies; prints and returns the figures."""
+def report(result, greedy: str | None = None) -> dict:
+    """Re-flies the final and the kept greedy policies, read by ``greedy`` (default: the run's
+    own rule, ``result.config.greedy``); prints and returns the figures."""
     env = result.config.env
     exact = optimal.exact(env.field, env.start, env.target, v0=env.v0, radius=env.target_radius)
     curves = result.curves
@@ -108,11 +110,13 @@ def report(result) -> dict:
     live_steps = float(np.asarray(curves.agent_steps)[:, -1].sum())
     figures = dict(reference=float(exact.time), updates=int(updates[-1]), seconds=seconds,
                    live_steps_per_s=live_steps / seconds, first_greedy_arrival=first)
+    greedy = result.config.greedy if greedy is None else greedy
+    figures["greedy"] = greedy
     print(f"T* = {float(exact.time):.4f}; {updates[-1]} updates in {seconds:.0f} s, "
           f"{live_steps / seconds:,.0f} live agent-steps/s over the run; first greedy "
           f"arrivals (updates): {first}")
     for policy in ("final", "best"):
-        flown = apnjax.evaluate(result, reference=exact, policy=policy)
+        flown = apnjax.evaluate(result, reference=exact, policy=policy, greedy=greedy)
         gaps = 100 * np.asarray(flown.relative_time_gap)
         arrive = np.isfinite(gaps)
         median = float(np.median(gaps))
@@ -120,9 +124,9 @@ def report(result) -> dict:
                                best_gap=float(gaps.min()),
                                within_3=int(np.sum(gaps <= 3)), within_5=int(np.sum(gaps <= 5)),
                                gaps=np.sort(gaps).tolist(), steps=np.sort(flown.steps).tolist())
-        print(f"{policy}: {arrive.sum()}/{arrive.size} arrive re-flown, median gap "
-              f"{median:+.2f}%, best {gaps.min():+.2f}%, within 3%: {np.sum(gaps <= 3)}, "
-              f"within 5%: {np.sum(gaps <= 5)}")
+        print(f"{policy} (by the {greedy}): {arrive.sum()}/{arrive.size} arrive re-flown, "
+              f"median gap {median:+.2f}%, best {gaps.min():+.2f}%, within 3%: "
+              f"{np.sum(gaps <= 3)}, within 5%: {np.sum(gaps <= 5)}")
         print(f"  gaps (%): {np.round(np.sort(gaps), 2).tolist()}")
         print(f"  steps: {np.sort(flown.steps).tolist()}")
     return figures
@@ -186,6 +190,9 @@ def main() -> None:
     parser.add_argument("--time-limit", type=float, default=None, help="seconds")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="updates")
     parser.add_argument("--report", help="only report on this saved result")
+    parser.add_argument("--greedy", choices=GREEDY_RULES, default=None,
+                        help="read the greedy policies by this rule (default: the run's own; "
+                             "the kept policy was chosen by the run's own)")
     parser.add_argument("--figures", help="also draw the run's panel and curves into this "
                                           "folder")
     args = parser.parse_args()
@@ -196,7 +203,7 @@ def main() -> None:
     else:
         result = run(args.preset, args.dir, args.seeds, args.key, args.length,
                      args.time_limit, args.checkpoint_every)
-    report(result)
+    report(result, args.greedy)
     if args.figures:
         for path in draw(result, args.preset, args.figures):
             print(f"wrote {path}")

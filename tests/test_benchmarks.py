@@ -110,6 +110,8 @@ def test_paper_recipe_continues_a_stopped_run_and_lengthens_a_finished_one(tmp_p
         recipe.run("linear-I", folder, seeds=2, length=1.0, cfg=cfg)
     figures = recipe.report(longer)
     assert figures["updates"] == 8 and figures["live_steps_per_s"] > 0
+    assert figures["greedy"] == longer.config.greedy == "mean"
+    assert recipe.report(longer, greedy="mode")["greedy"] == "mode"
     for policy in ("final", "best"):
         assert len(figures[policy]["gaps"]) == 2
         assert figures[policy]["arrive"] == sum(np.isfinite(figures[policy]["gaps"]))
