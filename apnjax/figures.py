@@ -6,7 +6,8 @@ needs on the fly (``apnjax.optimal.reference.optimal_reference``) unless they ar
 and returns the matplotlib Figure:
 
 * ``fig3a`` ... ``fig3d``: linear-I, linear-II, shear-I, shear-II: the greedy heading map of
-  the best seed (background), its greedy path and the exact optimum (dashed);
+  the best seed (background), its greedy path and the exact optimum (dashed); the same panel
+  of any result, without a runs directory: ``policy_figure(result, name)``;
 * ``fig3e`` (grf2-I, grf2-II), ``fig3f`` (grf4-I, grf4-II): the best seed's path over the
   potential U, with the Hamilton-Jacobi optimum (dashed);
 * ``figD1``: Dijkstra and A* on linear flows with k = 0.35 and 0.5 against the exact optimum,
