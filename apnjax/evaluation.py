@@ -1,8 +1,9 @@
 """Greedy evaluation of trained policies: arrival, exact travel time, path, and how far the
 path is from a reference (optimal) one.
 
-The greedy policy takes the most probable heading in every cell (or, by
-``TrainConfig.greedy``, the one nearest the policy's mean direction). It is deterministic, so
+The greedy policy takes one heading in every cell, read from its policy by
+``TrainConfig.greedy``: the most probable one (``"mode"``, the config's default) or the one
+nearest the policy's mean direction (``"mean"``, both recipes'). It is deterministic, so
 one rollout in the environment (with its exact in-step arrival time) measures it; it lags the
 stochastic policy that was trained, which is why learning curves report it separately. The
 comparison with a reference is ``apnjax.optimal.optimality_gap``, applied to every seed.
