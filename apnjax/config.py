@@ -170,8 +170,8 @@ def paper(env, **changes) -> TrainConfig:
     rule changes what a run judges, not what it learns. Read from the same final parameters
     of 20-seed runs at Table B.1's length, shear-II's greedy paths arrive 20/20 at a median
     of +0.71% by the mean and 14/20 at +1.86% by the most probable heading, whose misses pass
-    beside the target; linear-I's +4.49% by the mean against +5.78% (BENCHMARKS.md, "The
-    paper recipe at 20 seeds on shear-II").
+    beside the target; shear-I's 20/20 at +0.52% against 16/20 at +3.88%; linear-I's +4.49%
+    against +5.78% (BENCHMARKS.md, "The paper recipe at 20 seeds on shear-II").
 
     Args:
         env: an ``EnvParams``, or a ``Preset``: then the run is the paper's training length
