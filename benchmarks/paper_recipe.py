@@ -28,6 +28,7 @@ import numpy as np
 import apnjax
 from apnjax import config, optimal, storage
 from apnjax.agents.policy_head import GREEDY_RULES
+from apnjax.optimal.reference import optimal_reference
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -108,10 +109,10 @@ def report(result, greedy: str | None = None) -> dict:
     first = [int(updates[np.argmax(row)]) if row.any() else None for row in reached]
     seconds = float(np.asarray(result.wall_seconds)[-1])
     live_steps = float(np.asarray(curves.agent_steps)[:, -1].sum())
-    figures = dict(reference=float(exact.time), updates=int(updates[-1]), seconds=seconds,
+    summary = dict(reference=float(exact.time), updates=int(updates[-1]), seconds=seconds,
                    live_steps_per_s=live_steps / seconds, first_greedy_arrival=first)
     greedy = result.config.greedy if greedy is None else greedy
-    figures["greedy"] = greedy
+    summary["greedy"] = greedy
     print(f"T* = {float(exact.time):.4f}; {updates[-1]} updates in {seconds:.0f} s, "
           f"{live_steps / seconds:,.0f} live agent-steps/s over the run; first greedy "
           f"arrivals (updates): {first}")
@@ -120,7 +121,7 @@ def report(result, greedy: str | None = None) -> dict:
         gaps = 100 * np.asarray(flown.relative_time_gap)
         arrive = np.isfinite(gaps)
         median = float(np.median(gaps))
-        figures[policy] = dict(arrive=int(arrive.sum()), median_gap=median,
+        summary[policy] = dict(arrive=int(arrive.sum()), median_gap=median,
                                best_gap=float(gaps.min()),
                                within_3=int(np.sum(gaps <= 3)), within_5=int(np.sum(gaps <= 5)),
                                gaps=np.sort(gaps).tolist(), steps=np.sort(flown.steps).tolist())
@@ -129,7 +130,7 @@ def report(result, greedy: str | None = None) -> dict:
               f"{np.sum(gaps <= 3)}, within 5%: {np.sum(gaps <= 5)}")
         print(f"  gaps (%): {np.round(np.sort(gaps), 2).tolist()}")
         print(f"  steps: {np.sort(flown.steps).tolist()}")
-    return figures
+    return summary
 
 
 def draw(result, name: str, folder) -> list[Path]:
@@ -138,10 +139,9 @@ def draw(result, name: str, folder) -> list[Path]:
     (``paper_curves_NAME.png``: the median greedy arrival time with the 10-90% band of the
     arriving seeds, and the fractions of greedy paths and sampled episodes that arrive,
     against episodes per seed) into ``folder``; returns their paths."""
-    env = result.config.env
-    exact = optimal.exact(env.field, env.start, env.target, v0=env.v0, radius=env.target_radius)
+    reference = optimal_reference(result.config.env)  # one solve for both figures
     stem = name.replace("-", "_")
-    written = figures.write_figure(figures.policy_figure(result, name),
+    written = figures.write_figure(figures.policy_figure(result, name, reference),
                                    Path(folder) / f"paper_fig3_{stem}", formats=("png",),
                                    dpi=110)
     curves = result.curves
@@ -155,7 +155,7 @@ def draw(result, name: str, folder) -> list[Path]:
         median = np.median(times, axis=0)  # inf while fewer than half the seeds arrive
         low, high = np.nanpercentile(np.where(np.isfinite(times), times, np.nan), [10, 90],
                                      axis=0)
-    t_star = float(exact.time)
+    t_star = float(reference.time)
     time_ax.plot(episodes, np.where(np.isfinite(median), median, np.nan),
                  color=plot.OKABE_ITO[4], label=f"median of {times.shape[0]} seeds")
     time_ax.fill_between(episodes, low, high, color=plot.OKABE_ITO[4], alpha=0.25,
