@@ -172,7 +172,7 @@ def paper(env, **changes) -> TrainConfig:
     of +0.71% by the mean and 14/20 at +1.86% by the most probable heading, whose misses pass
     beside the target; shear-I's 20/20 at +0.52% against 16/20 at +3.88%; linear-I's +4.49%
     against +5.78%; linear-II's +9.49% against +9.51% (BENCHMARKS.md, "The paper recipe at
-    20 seeds on shear-II" and "... on linear-II").
+    20 seeds on shear-II", "... on shear-I" and "... on linear-II").
 
     Args:
         env: an ``EnvParams``, or a ``Preset``: then the run is the paper's training length
