@@ -26,7 +26,7 @@ import matplotlib
 import numpy as np
 
 import apnjax
-from apnjax import config, optimal, storage
+from apnjax import config, storage
 from apnjax.agents.policy_head import GREEDY_RULES
 from apnjax.optimal.reference import optimal_reference
 
@@ -101,8 +101,7 @@ def run(name: str, folder, seeds: int = 20, key: int = 0, length: float | None =
 def report(result, greedy: str | None = None) -> dict:
     """Re-flies the final and the kept greedy policies, read by ``greedy`` (default: the run's
     own rule, ``result.config.greedy``); prints and returns the figures."""
-    env = result.config.env
-    exact = optimal.exact(env.field, env.start, env.target, v0=env.v0, radius=env.target_radius)
+    exact = optimal_reference(result.config.env)  # as draw's: the exact optimum on these flows
     curves = result.curves
     updates = np.asarray(curves.update)[0]
     reached = np.asarray(curves.greedy_reached)
