@@ -256,8 +256,9 @@ def _update_seed_after_seed(runners: RunnerState,
     """``_update`` of every seed: the rollouts vmapped, the optimiser seed after seed."""
     key, batch, pool, stats = jax.vmap(functools.partial(_collect, axes=(_SEED,)),
                                        in_axes=(0, None), axis_name=_SEED)(runners, cfg)
-    actor, critic = _epochs(runners.actor, runners.critic, batch, cfg,
-                            optimiser.optimise_seed_after_seed)
+    actor, critic = optimiser.optimise_seed_after_seed(
+        cell_batch.networks_for(cfg), runners.actor, runners.critic, batch, cfg,
+        epochs=cfg.algorithm.epochs)
     return _advanced(runners, key, pool, stats, actor, critic), stats
 
 

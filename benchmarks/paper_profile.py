@@ -42,7 +42,7 @@ from jax import lax
 
 import apnjax
 from apnjax import config, storage, training
-from apnjax.agents import networks, optimiser
+from apnjax.agents import cell_batch, networks, optimiser
 from apnjax.agents.hyperparameters import ROW_UPDATES
 
 _SEED = ("seed",)
@@ -126,12 +126,15 @@ def _time_optimiser(cfg, runner, updates: int, seed_after_seed: bool) -> Optimis
     left as it was."""
     batch = jax.jit(jax.vmap(lambda r: training._collect(r, cfg, _SEED)[1],
                              axis_name="seed"))(runner)
-    # The update's epochs as train runs them, on one seed (vmapped) or on all (the loop).
-    optimise = (optimiser.optimise_seed_after_seed if seed_after_seed
-                else functools.partial(optimiser.optimise, axes=_SEED))
-
+    # The update's epochs as train runs them: on one seed (vmapped), or seed after seed with
+    # each seed's epochs together (the loop).
     def epochs_of(actor, critic, batch):
-        return training._epochs(actor, critic, batch, cfg, optimise)
+        if seed_after_seed:
+            return optimiser.optimise_seed_after_seed(
+                cell_batch.networks_for(cfg), actor, critic, batch, cfg,
+                epochs=cfg.algorithm.epochs)
+        return training._epochs(actor, critic, batch, cfg,
+                                functools.partial(optimiser.optimise, axes=_SEED))
 
     @functools.partial(jax.jit, donate_argnums=0)
     def steps(states, batch):

@@ -13,6 +13,8 @@ episodes in paper mode), on linear-I (k = 0.6, 53 x 53 cells, dt = 0.1).
     python benchmarks/throughput.py --json out.json    # also write every row as JSON
     python benchmarks/throughput.py --tables seeds --updates 40  # every seed count over the
                                                        # same first 40 updates
+    python benchmarks/throughput.py --tables seeds --critics paper --updates 800  # the paper
+                                                       # networks over a whole run, ~30 min
 
 "Paper networks": actor 250-50, critic with one hidden unit per cell (the paper's); the
 "256" rows run the fast recipe's own networks (actor of one 64-unit layer, critic of 256
@@ -148,6 +150,8 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=None,
                         help="measure the first this many updates instead of --seconds: the "
                         "same phase of training for every seed count")
+    parser.add_argument("--critics", nargs="+", choices=("paper", "256"),
+                        default=["paper", "256"], help="the networks of the seeds table's rows")
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     parser.add_argument("--row", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -167,7 +171,7 @@ def main() -> None:
         _print_rows("Whole training loop, linear-I, 53² cells", report["main"])
     if "seeds" in args.tables:
         report["seeds"] = [run_row("fast", seeds, 53, critic, args.seconds, args.updates)
-                           for critic in ("paper", "256") for seeds in (1, 5, 10, 20, 50, 100)]
+                           for critic in args.critics for seeds in (1, 5, 10, 20, 50, 100)]
         _print_rows("Fast mode versus seeds", report["seeds"])
     if "grid" in args.tables:
         report["grid"] = [run_row("fast", seeds, grid, critic, args.seconds, args.updates)

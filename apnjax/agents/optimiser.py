@@ -364,15 +364,23 @@ def _join_rows(rows: dict, rest: NetworkState) -> NetworkState:
 
 
 def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: NetworkState,
-                             batches: CellBatch, cfg: TrainConfig) -> tuple:
-    """``optimise`` of many seeds (a leading axis on every argument but ``nets`` and
-    ``cfg``), one seed after another, each over the chunks of its own distinct cells.
+                             batches: CellBatch, cfg: TrainConfig, epochs: int = 1) -> tuple:
+    """``epochs`` steps of ``optimise`` on many seeds (a leading axis on every argument but
+    ``nets``, ``cfg`` and ``epochs``), one seed after another, each over the chunks of its
+    own distinct cells.
 
     Under ``vmap`` every seed runs as many chunks as the seed with the most distinct cells
     (``cell_batch.loop_count``), and seeds differ by several times in the cells they visit.
     Here the seeds' tables and row moments are viewed as one table of seeds x cells rows
     (a reshape, no copy), each seed's cells offset to its own rows, so that every seed's
     step reads and writes its rows in place and runs only its own chunks.
+
+    A seed runs all its epochs before the next seed begins: its batch's rows (a few MB a
+    seed once a policy has learnt) are then still in the cache for its later epochs, where
+    epoch after epoch over all seeds would stream every seed's rows from memory again once
+    the seeds' rows together outgrow the last-level cache. The seeds share nothing, so the
+    order changes no step, but for the floats' rounding where XLA fuses the loop's body
+    differently.
 
     Needs both networks to have a cell table, optimised by rows (``row_updates`` lazy or
     deferred), and a ``CellBatch``.
@@ -397,7 +405,9 @@ def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: Netw
         batch = batch._replace(cells=jnp.where(batch.cells < n_cells,
                                                batch.cells + seed * n_cells, padding))
         states = both(lambda r, rest: _join_rows(r, mine(rest)), rows, rests)
-        new = both(_split_rows, optimise(nets, *states, batch, cfg, None))
+        for _ in range(epochs):
+            states = optimise(nets, *states, batch, cfg, None)
+        new = both(_split_rows, states)
         rests = both(lambda stacked, one: jax.tree.map(lambda a, b: a.at[seed].set(b),
                                                        stacked, one),
                      rests, tuple(rest for _, rest in new))
