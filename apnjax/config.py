@@ -65,9 +65,10 @@ class TrainConfig:
         seed_optimiser: how ``train`` runs the optimiser over its seeds, one of
             ``SEED_OPTIMISERS``: ``"vmap"``, all seeds together, each running as many
             chunks of distinct cells as the seed that visited the most; ``"loop"``, seed
-            after seed, each over its own chunks (``optimiser.optimise_seed_after_seed``;
-            cell tables optimised by rows only); ``"auto"`` (default), the loop where it
-            applies on a single device. The same steps either way, up to rounding.
+            after seed, each over its own chunks and through all its epochs before the next
+            (``optimiser.optimise_seed_after_seed``; cell tables optimised by rows only);
+            ``"auto"`` (default), the loop where it applies on a single device. The same
+            steps either way, up to rounding.
     """
 
     env: EnvParams

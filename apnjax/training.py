@@ -24,7 +24,8 @@ Under ``train``/``sweep`` the loops whose length depends on the data (episode co
 chunks of distinct cells) run for the longest seed, with the others idle, so no seed pays for
 masking the whole parameter table at every iteration. Where the tables' rows are wide,
 ``train`` runs the optimiser seed after seed instead (``TrainConfig.seed_optimiser``), each
-seed over its own chunks only: the rollouts stay vmapped.
+seed over its own chunks only and through all its epochs before the next seed: the rollouts
+stay vmapped.
 """
 
 from __future__ import annotations

@@ -18,7 +18,9 @@ that has learnt to arrive, whose episodes and visited cells are those of late tr
 ``--roofline`` adds the memory bound: the machine's streaming bandwidth (a jitted
 ``x * a + b`` over a 512 MB array, best of five), the distinct cells a batch visits per seed,
 and the least time any Adam on those table rows can take: each visited row of both tables,
-with its two moments, read and written once per epoch (6 x 4 bytes x width), at that bandwidth.
+with its two moments, read and written once per epoch (6 x 4 bytes x width), at that bandwidth
+(an upper estimate of the least where a seed's rows stay cached from one epoch to the next,
+as they can since each seed runs its epochs together).
 Set beside the update time a target of agent-steps/s allows, it says whether the target is
 within the memory's reach. The batch it counts is the first of fresh networks; ``--phases``
 follows one run instead and prints, at the given updates, the distinct cells of the next
@@ -195,8 +197,8 @@ def stream_bandwidth(megabytes: int = 512, repeats: int = 5) -> float:
 
 
 def adam_bytes(seeds: int, step: OptimiserStep) -> float:
-    """The least an update's Adam must stream: every visited row of both tables, and its two
-    moments, read and written once per epoch."""
+    """What an update's Adam streams if nothing stays cached between epochs: every visited row
+    of both tables, and its two moments, read and written once per epoch."""
     return seeds * step.distinct_cells * sum(step.table_widths) * 4 * 6 * step.epochs
 
 

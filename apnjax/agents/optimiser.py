@@ -379,8 +379,7 @@ def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: Netw
     seed once a policy has learnt) are then still in the cache for its later epochs, where
     epoch after epoch over all seeds would stream every seed's rows from memory again once
     the seeds' rows together outgrow the last-level cache. The seeds share nothing, so the
-    order changes no step, but for the floats' rounding where XLA fuses the loop's body
-    differently.
+    order changes no step, except for rounding where XLA fuses the loop's body differently.
 
     Needs both networks to have a cell table, optimised by rows (``row_updates`` lazy or
     deferred), and a ``CellBatch``.
