@@ -258,8 +258,7 @@ def _update_seed_after_seed(runners: RunnerState,
     key, batch, pool, stats = jax.vmap(functools.partial(_collect, axes=(_SEED,)),
                                        in_axes=(0, None), axis_name=_SEED)(runners, cfg)
     actor, critic = optimiser.optimise_seed_after_seed(
-        cell_batch.networks_for(cfg), runners.actor, runners.critic, batch, cfg,
-        epochs=cfg.algorithm.epochs)
+        cell_batch.networks_for(cfg), runners.actor, runners.critic, batch, cfg)
     return _advanced(runners, key, pool, stats, actor, critic), stats
 
 

@@ -132,9 +132,8 @@ def _time_optimiser(cfg, runner, updates: int, seed_after_seed: bool) -> Optimis
     # each seed's epochs together (the loop).
     def epochs_of(actor, critic, batch):
         if seed_after_seed:
-            return optimiser.optimise_seed_after_seed(
-                cell_batch.networks_for(cfg), actor, critic, batch, cfg,
-                epochs=cfg.algorithm.epochs)
+            return optimiser.optimise_seed_after_seed(cell_batch.networks_for(cfg), actor,
+                                                      critic, batch, cfg)
         return training._epochs(actor, critic, batch, cfg,
                                 functools.partial(optimiser.optimise, axes=_SEED))
 
@@ -280,20 +279,20 @@ def _print_phases(args) -> None:
     bandwidth = stream_bandwidth()
     print(f"{args.recipe} recipe, paper networks, {args.seeds} seeds, one run from fresh "
           f"networks, {jax.devices()}; streaming bandwidth {bandwidth / 1e9:.1f} GB/s")
-    print("| update | distinct cells a batch, per seed | optimiser step, ms / update | least "
-          "Adam traffic, MB / update | its bound at that bandwidth, ms |")
+    print("| update | distinct cells a batch, per seed | optimiser step, ms / update | "
+          "Adam traffic at once per epoch, MB / update | its bound at that bandwidth, ms |")
     print("|---|---|---|---|---|")
     for update, step in phases(args.seeds, args.phases, args.recipe):
-        least = adam_bytes(args.seeds, step)
-        print(f"| {update} | {step.distinct_cells:,.0f} | {step.ms:.0f} | {least / 1e6:,.0f} | "
-              f"{least / bandwidth * 1e3:.0f} |", flush=True)
+        traffic = adam_bytes(args.seeds, step)
+        print(f"| {update} | {step.distinct_cells:,.0f} | {step.ms:.0f} | {traffic / 1e6:,.0f} | "
+              f"{traffic / bandwidth * 1e3:.0f} |", flush=True)
 
 
 def _roofline(args, rows: str, whole: tuple[float, float], step: OptimiserStep) -> None:
     """Prints the memory bound of the recipe's own row updates beside the target's budget."""
     bandwidth = stream_bandwidth()
-    least = adam_bytes(args.seeds, step)
-    bound_ms = least / bandwidth * 1e3
+    traffic = adam_bytes(args.seeds, step)
+    bound_ms = traffic / bandwidth * 1e3
     whole_ms, live = whole
     budget_ms = live / args.target * 1e3
     actor_width, critic_width = step.table_widths
@@ -301,9 +300,9 @@ def _roofline(args, rows: str, whole: tuple[float, float], step: OptimiserStep) 
           f"x * a + b over 512 MB, best of 5)")
     print(f"distinct cells a batch visits: {step.distinct_cells:,.0f} per seed; table rows of "
           f"{actor_width} (actor) + {critic_width} (critic) floats, {step.epochs} epoch(s)")
-    print(f"least Adam traffic: {least / 1e6:,.0f} MB per update -> at least {bound_ms:.0f} ms "
-          f"at that bandwidth; the optimiser step takes {step.ms:.0f} ms "
-          f"({least / (step.ms * 1e-3) / 1e9:.1f} GB/s of that traffic)")
+    print(f"Adam traffic at once per epoch: {traffic / 1e6:,.0f} MB per update -> "
+          f"{bound_ms:.0f} ms at that bandwidth; the optimiser step takes {step.ms:.0f} ms "
+          f"({traffic / (step.ms * 1e-3) / 1e9:.1f} GB/s of that traffic)")
     print(f"the target {args.target:,.0f} live steps/s at {live:,.0f} live steps per update "
           f"leaves {budget_ms:.0f} ms per update; the whole update takes {whole_ms:.0f} ms; "
           f"the Adam bound alone is {bound_ms / budget_ms:.2f}x the budget")

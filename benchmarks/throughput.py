@@ -41,6 +41,7 @@ from apnjax import config, make_train, preset
 from apnjax.training import train
 
 _MEMORY_SHARE = 0.6  # of physical memory: the most a state may take to be run
+CRITICS = ("paper", "256")  # the paper's networks; the fast recipe's own (64 / 256)
 
 
 def _config(mode: str, grid: int, critic: str, updates: int | None = None) -> config.TrainConfig:
@@ -150,8 +151,8 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=None,
                         help="measure the first this many updates instead of --seconds: the "
                         "same phase of training for every seed count")
-    parser.add_argument("--critics", nargs="+", choices=("paper", "256"),
-                        default=["paper", "256"], help="the networks of the seeds table's rows")
+    parser.add_argument("--critics", nargs="+", choices=CRITICS,
+                        default=list(CRITICS), help="the networks of the seeds table's rows")
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     parser.add_argument("--row", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -175,7 +176,7 @@ def main() -> None:
         _print_rows("Fast mode versus seeds", report["seeds"])
     if "grid" in args.tables:
         report["grid"] = [run_row("fast", seeds, grid, critic, args.seconds, args.updates)
-                          for grid in (53, 106, 159, 212) for critic in ("paper", "256")
+                          for grid in (53, 106, 159, 212) for critic in CRITICS
                           for seeds in (1, 20)]
         _print_rows("Fast mode versus grid resolution", report["grid"])
     if args.json:

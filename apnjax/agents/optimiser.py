@@ -364,10 +364,10 @@ def _join_rows(rows: dict, rest: NetworkState) -> NetworkState:
 
 
 def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: NetworkState,
-                             batches: CellBatch, cfg: TrainConfig, epochs: int = 1) -> tuple:
-    """``epochs`` steps of ``optimise`` on many seeds (a leading axis on every argument but
-    ``nets``, ``cfg`` and ``epochs``), one seed after another, each over the chunks of its
-    own distinct cells.
+                             batches: CellBatch, cfg: TrainConfig) -> tuple:
+    """An update's ``cfg.algorithm.epochs`` steps of ``optimise`` on many seeds (a leading
+    axis on every argument but ``nets`` and ``cfg``), one seed after another, each over the
+    chunks of its own distinct cells.
 
     Under ``vmap`` every seed runs as many chunks as the seed with the most distinct cells
     (``cell_batch.loop_count``), and seeds differ by several times in the cells they visit.
@@ -404,7 +404,7 @@ def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: Netw
         batch = batch._replace(cells=jnp.where(batch.cells < n_cells,
                                                batch.cells + seed * n_cells, padding))
         states = both(lambda r, rest: _join_rows(r, mine(rest)), rows, rests)
-        for _ in range(epochs):
+        for _ in range(cfg.algorithm.epochs):
             states = optimise(nets, *states, batch, cfg, None)
         new = both(_split_rows, states)
         rests = both(lambda stacked, one: jax.tree.map(lambda a, b: a.at[seed].set(b),
