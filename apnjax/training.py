@@ -236,19 +236,10 @@ def _advanced(runner: RunnerState, key: Array, pool, stats: UpdateStats, actor,
     )
 
 
-def _epochs(actor, critic, batch, cfg: TrainConfig, optimise) -> tuple:
-    """(actor, critic) after ``algorithm.epochs`` steps of ``optimise(nets, actor, critic,
-    batch, cfg)`` on the batch."""
-    nets = cell_batch.networks_for(cfg)
-    for _ in range(cfg.algorithm.epochs):
-        actor, critic = optimise(nets, actor, critic, batch, cfg)
-    return actor, critic
-
-
 def _update(runner: RunnerState, cfg: TrainConfig, axes) -> tuple[RunnerState, UpdateStats]:
     key, batch, pool, stats = _collect(runner, cfg, axes)
-    optimise = functools.partial(optimiser.optimise, axes=axes)
-    actor, critic = _epochs(runner.actor, runner.critic, batch, cfg, optimise)
+    actor, critic = optimiser.epochs(cell_batch.networks_for(cfg), runner.actor, runner.critic,
+                                     batch, cfg, axes)
     return _advanced(runner, key, pool, stats, actor, critic), stats
 
 

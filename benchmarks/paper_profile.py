@@ -134,8 +134,7 @@ def _time_optimiser(cfg, runner, updates: int, seed_after_seed: bool) -> Optimis
         if seed_after_seed:
             return optimiser.optimise_seed_after_seed(cell_batch.networks_for(cfg), actor,
                                                       critic, batch, cfg)
-        return training._epochs(actor, critic, batch, cfg,
-                                functools.partial(optimiser.optimise, axes=_SEED))
+        return optimiser.epochs(cell_batch.networks_for(cfg), actor, critic, batch, cfg, _SEED)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def steps(states, batch):

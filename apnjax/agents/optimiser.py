@@ -363,6 +363,15 @@ def _join_rows(rows: dict, rest: NetworkState) -> NetworkState:
                          table_moments=rest.table_moments._replace(**moments))
 
 
+def epochs(nets: Networks, actor: NetworkState, critic: NetworkState, batch, cfg: TrainConfig,
+           axes) -> tuple[NetworkState, NetworkState]:
+    """An update's ``cfg.algorithm.epochs`` steps of ``optimise`` on one batch (the same
+    arguments)."""
+    for _ in range(cfg.algorithm.epochs):
+        actor, critic = optimise(nets, actor, critic, batch, cfg, axes)
+    return actor, critic
+
+
 def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: NetworkState,
                              batches: CellBatch, cfg: TrainConfig) -> tuple:
     """An update's ``cfg.algorithm.epochs`` steps of ``optimise`` on many seeds (a leading
@@ -404,8 +413,7 @@ def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: Netw
         batch = batch._replace(cells=jnp.where(batch.cells < n_cells,
                                                batch.cells + seed * n_cells, padding))
         states = both(lambda r, rest: _join_rows(r, mine(rest)), rows, rests)
-        for _ in range(cfg.algorithm.epochs):
-            states = optimise(nets, *states, batch, cfg, None)
+        states = epochs(nets, *states, batch, cfg, None)
         new = both(_split_rows, states)
         rests = both(lambda stacked, one: jax.tree.map(lambda a, b: a.at[seed].set(b),
                                                        stacked, one),
@@ -420,5 +428,5 @@ def optimise_seed_after_seed(nets: Networks, actors: NetworkState, critics: Netw
     return both(lambda r, rest: _join_rows(jax.tree.map(per_seed, r), rest), rows, rests)
 
 
-__all__ = ["NetworkState", "current", "current_pair", "init_network", "network_state", "optimise",
-           "optimise_seed_after_seed", "refresh", "settle", "settle_pair"]
+__all__ = ["NetworkState", "current", "current_pair", "epochs", "init_network", "network_state",
+           "optimise", "optimise_seed_after_seed", "refresh", "settle", "settle_pair"]
