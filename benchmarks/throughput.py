@@ -116,7 +116,10 @@ def run_row(mode: str, seeds: int, grid: int, critic: str, seconds: float,
     done = subprocess.run([sys.executable, __file__, "--row", spec], capture_output=True,
                           text=True)
     if done.returncode:
-        return {**row, "skipped": f"failed: {done.stderr.strip().splitlines()[-1]}"}
+        # A child killed by a signal (the OOM killer, a kill) leaves no stderr: say so by its
+        # exit status rather than lose the rows already measured.
+        last = done.stderr.strip().splitlines()[-1:] or [f"exit status {done.returncode}"]
+        return {**row, "skipped": f"failed: {last[0]}"}
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 

@@ -39,6 +39,17 @@ def test_throughput_reports_a_state_too_large_to_run_without_running_it():
     assert row["skipped"].startswith("state 454")
 
 
+def test_throughput_reports_a_row_whose_process_was_killed_and_goes_on(monkeypatch):
+    throughput = _script("throughput")
+
+    def killed(args, **_):  # what subprocess.run returns for a child killed by SIGKILL
+        return throughput.subprocess.CompletedProcess(args, -9, stdout="", stderr="")
+
+    monkeypatch.setattr(throughput.subprocess, "run", killed)
+    row = throughput.run_row("fast", seeds=2, grid=53, critic="256", seconds=1.0)
+    assert row["skipped"] == "failed: exit status -9" and row["seeds"] == 2
+
+
 def test_peers_imports_against_the_current_api():
     for name in ("torch", "stable_baselines3", "gymnasium"):
         pytest.importorskip(name)
