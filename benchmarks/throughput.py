@@ -147,7 +147,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0,
                         help="measured wall-clock per configuration (after compiling)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 20, 100])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 20, 100],
+                        help="seed counts of the main table (the seeds table always runs 1, 5, "
+                        "10, 20, 50 and 100; the grid table 1 and 20)")
     parser.add_argument("--tables", nargs="+", choices=("main", "seeds", "grid"),
                         default=["main"], help="main: --seeds in both modes; seeds: fast mode "
                         "over 1..100 seeds; grid: fast mode over 53^2..212^2 cells")
