@@ -91,6 +91,12 @@ def _greedy(params, cfg: TrainConfig, batch_ndim: int) -> Trajectory:
     return one(params)
 
 
+def greedy_flights(params, config) -> Trajectory:
+    """The greedy flight of actor variables (any leading batch axes, e.g. seeds) in their
+    config's environment, each cell's heading read by ``config.greedy``."""
+    return _greedy(params, as_config(config), batch_ndim=networks.batch_ndim(params))
+
+
 @functools.partial(jax.jit, static_argnames="batch_ndim")
 def _refly(trajectories: Trajectory, env_params, batch_ndim: int) -> Trajectory:
     def one(trajectory):

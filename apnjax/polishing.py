@@ -1,0 +1,356 @@
+"""Polishing a learned cell policy by exact flights: coordinate descent on its greedy table.
+
+A cell policy's greedy path is one deterministic flight, so in a deterministic environment
+the effect of changing one cell's heading is known exactly by flying it again. ``polish``
+does that from a trained policy: it flies the greedy path; for every cell the path visits
+and every heading within ``max_offset`` of the cell's, it flies the path with that one
+cell changed; it keeps the change that arrives soonest, if any arrives sooner than now, and
+starts again, until no one-cell change helps (a local optimum) or after ``max_rounds``.
+
+Why: a policy-gradient learner sees a heading's worth only through sampled returns. Along
+linear-I's learned path one heading (6 degrees) nearer the optimum's saves about 0.01% of
+T* a step, far below the noise of the returns it is measured in, and under the sampling
+noise itself an aim inside the ball earns the most (BENCHMARKS.md, "Polishing the greedy
+policy"). The exact flights see such differences at once.
+
+This is not learning from exploration: it is a local search that reads only the arrival
+time of the greedy flight (what ``apnjax.evaluate`` reports; not the reward, so it also
+ranks paths the paper's whole-step reward cannot tell apart), a departure from the paper's
+method to be named wherever its figures are reported. The polished policy is still a cell
+policy of the trained network: a changed cell takes the table row of a cell whose greedy
+heading is the new one, so the network computes exactly the polished headings, and
+``apnjax.evaluate`` and ``save`` work on the result as on any other (the optimiser's moments
+of a changed row stay its own, should training be resumed from it).
+
+    result = apnjax.train(config.fast(env), seeds=20)
+    polished = apnjax.polish(result)
+    apnjax.evaluate(polished.result, reference=optimum)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apnjax import _checks, evaluation, training
+from apnjax import env as environment
+from apnjax.agents import cell_batch, networks, policy_head
+from apnjax.env import EnvParams
+
+Array = jax.Array
+
+# A change is kept only if it arrives sooner by more than this fraction of the current time:
+# about ten float32 roundings of an arrival time, so that rounding noise is never "improved".
+_RELATIVE_TOLERANCE = 1e-6
+# Steps beyond the slowest arriving greedy path that a polishing flight may take.
+_SPARE_STEPS = 16
+
+
+class Polished(NamedTuple):
+    """The outcome of ``polish``: arrays carry the result's leading seed axis.
+
+    Attributes:
+        result: the ``TrainResult`` with the polished policy in place of the one polished
+            (``params`` and ``greedy`` for ``policy="final"``; ``best_params`` and the kept
+            time for ``"best"``).
+        table: (seeds, n_cells) the polished greedy heading of every cell.
+        time_before: the greedy flight's arrival time before polishing (inf: it did not
+            arrive), in the training environment.
+        time_after: the same after polishing.
+        rounds: how many changes were kept (one a round).
+        changed: how many cells' headings differ from the trained policy's.
+    """
+
+    result: object
+    table: Array
+    time_before: Array
+    time_after: Array
+    rounds: Array
+    changed: Array
+
+
+class TablePolish(NamedTuple):
+    """``polish_table``'s outcome for one table (or a batch of them).
+
+    Attributes:
+        table: the polished heading table.
+        time_before, time_after: the greedy flight's arrival time before and after (inf:
+            it does not arrive).
+        rounds: how many changes were kept.
+    """
+
+    table: Array
+    time_before: Array
+    time_after: Array
+    rounds: Array
+
+
+def check_polishable(params: EnvParams) -> None:
+    """What polishing needs of an environment.
+
+    Raises:
+        TypeError: ``params`` is not an ``EnvParams``.
+        ValueError: continuous headings, noise, an observation other than the cell, or a
+            start or target box (a polished path serves one start and one target).
+    """
+    if not isinstance(params, EnvParams):
+        raise TypeError(f"params must be an apnjax EnvParams, got {type(params).__name__}")
+    if params.continuous_headings:
+        raise ValueError("polish needs a finite heading set (n_headings), not continuous "
+                         "headings")
+    if params.stochastic:
+        raise ValueError("polish needs a deterministic environment (translational_diffusion "
+                         "= rotational_diffusion = 0): one flight must tell a change's worth")
+    if not params.sees_cell:
+        raise ValueError(f"polish needs a cell policy (observation ('cell',)), got "
+                         f"observation {params.observation}")
+    if params.start_box is not None or params.target_box is not None:
+        raise ValueError("polish improves the path from one start to one target: the "
+                         "environment has a start_box or target_box")
+
+
+def _check_settings(max_offset, max_rounds, n_headings: int) -> None:
+    _checks.integer_at_least("max_offset", max_offset, 1)
+    if 2 * max_offset >= n_headings:
+        raise ValueError(f"max_offset must be below n_headings / 2 = {n_headings / 2:g}, "
+                         f"got {max_offset}")
+    _checks.integer_at_least("max_rounds", max_rounds, 0)
+
+
+def _flight_time(table: Array, params: EnvParams) -> tuple[Array, environment.Trajectory]:
+    trajectory = environment.rollout(jax.random.key(0), params, lambda _, cell: table[cell])
+    return jnp.where(trajectory.arrived, trajectory.time, jnp.inf), trajectory
+
+
+def _visited_cells(trajectory: environment.Trajectory, params: EnvParams):
+    """(cells, valid): the distinct cells the flight's live steps start in, in the order
+    first visited, padded to the flight's length."""
+    cells = jax.vmap(lambda position: environment.cell_index(position, params))(
+        trajectory.positions[:-1])
+    steps = cells.shape[0]
+    earlier = jnp.tril(cells[:, None] == cells[None, :], k=-1).any(axis=1)
+    first = trajectory.live & ~earlier
+    (where,) = jnp.nonzero(first, size=steps, fill_value=0)
+    return cells[where], jnp.arange(steps) < first.sum()
+
+
+def _run_lengths(steps: int) -> np.ndarray:
+    """The lengths of the runs of visited cells a round shifts: 1, 2, 4, ... up to the
+    first that spans every step."""
+    return 2 ** np.arange(int(np.ceil(np.log2(max(steps, 1)))) + 1)
+
+
+def _visit_ranks(cells: Array, valid: Array, n_cells: int) -> Array:
+    """(n_cells,) each visited cell's place in the order visited (``_visited_cells``); the
+    unvisited cells' lies past every run."""
+    return jnp.full(n_cells, jnp.iinfo(jnp.int32).max, jnp.int32).at[
+        jnp.where(valid, cells, n_cells)].set(jnp.arange(cells.shape[0]), mode="drop")
+
+
+def _turned(table: Array, rank: Array, first, length, offset, cell, n_headings: int):
+    """Cell ``cell``'s heading with the run [first, first + length) of visited cells (by
+    their ``rank``) turned by ``offset`` headings."""
+    inside = (rank[cell] >= first) & (rank[cell] - first < length)
+    return jnp.where(inside, (table[cell] + offset) % n_headings, table[cell])
+
+
+def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: int,
+                held_only: bool):
+    n_headings = params.n_headings
+    offsets = jnp.concatenate([-jnp.arange(1, max_offset + 1), jnp.arange(1, max_offset + 1)])
+    # In a network's table a heading that no cell holds has no row to take (see ``polish``).
+    held = jnp.zeros(n_headings, bool).at[table].set(True) | (not held_only)
+
+    def shifted(table, rank, first, length, offset, cell):
+        return _turned(table, rank, first, length, offset, cell, n_headings)
+
+    def best_change(table, trajectory):
+        cells, valid = _visited_cells(trajectory, params)
+        steps = cells.shape[0]
+        rank = _visit_ranks(cells, valid, params.n_cells)
+        first, length, offset = (a.ravel() for a in jnp.meshgrid(
+            jnp.arange(steps), jnp.asarray(_run_lengths(steps)), offsets, indexing="ij"))
+
+        def time_of(first, length, offset):
+            def policy(_, cell):
+                return shifted(table, rank, first, length, offset, cell)
+
+            trajectory = environment.rollout(jax.random.key(0), params, policy)
+            return jnp.where(trajectory.arrived, trajectory.time, jnp.inf)
+
+        def all_held(first, length, offset):
+            return jnp.all(held[shifted(table, rank, first, length, offset, cells)])
+
+        times = jax.vmap(time_of)(first, length, offset)
+        allowed = (first < valid.sum()) & jax.vmap(all_held)(first, length, offset)
+        times = jnp.where(allowed, times, jnp.inf)
+        best = jnp.argmin(times)
+        moved = jax.vmap(lambda c: shifted(table, rank, first[best], length[best],
+                                           offset[best], c))(jnp.arange(params.n_cells))
+        return moved, times[best]
+
+    def body(carry):
+        table, time, trajectory, rounds, _ = carry
+        moved, new_time = best_change(table, trajectory)
+        better = new_time < time * (1.0 - _RELATIVE_TOLERANCE)
+        table = jnp.where(better, moved, table)
+        time, trajectory = _flight_time(table, params)
+        return table, time, trajectory, rounds + better, better
+
+    def more(carry):
+        *_, rounds, improved = carry
+        return improved & (rounds < max_rounds)
+
+    start_time, trajectory = _flight_time(table, params)
+    carry = (table, start_time, trajectory, jnp.int32(0), jnp.bool_(max_rounds > 0))
+    table, time, _, rounds, _ = jax.lax.while_loop(more, body, carry)
+    return TablePolish(table, start_time, time, rounds)
+
+
+@functools.partial(jax.jit, static_argnames=("max_offset", "max_rounds", "held_only"))
+def _polish_tables(tables: Array, params: EnvParams, max_offset: int, max_rounds: int,
+                   held_only: bool = False):
+    one = functools.partial(_polish_one, params=params, max_offset=max_offset,
+                            max_rounds=max_rounds, held_only=held_only)
+    for _ in range(tables.ndim - 1):
+        one = jax.vmap(one)
+    return one(tables)
+
+
+def _flight_steps(params: EnvParams, slowest_steps: int | None) -> EnvParams:
+    """The environment with its episode limit cut to what a faster flight may take: a path of
+    fewer steps' worth of time cannot take more steps than the slowest arriving path."""
+    if slowest_steps is None:
+        return params
+    return dataclasses.replace(params, max_steps=min(params.max_steps,
+                                                     slowest_steps + _SPARE_STEPS))
+
+
+def polish_table(table, params: EnvParams, max_offset: int = 3, max_rounds: int = 500,
+                 max_steps: int | None = None) -> TablePolish:
+    """Polishes heading tables by coordinate descent with exact flights (``polish``'s core).
+
+    Args:
+        table: (..., n_cells) integer heading index of every cell; leading axes are batched.
+        params: the environment (``check_polishable``).
+        max_offset: the headings tried in a cell are those within this many of its own.
+        max_rounds: stop after this many kept changes.
+        max_steps: the flights' episode limit (default ``params.max_steps``); a change whose
+            flight takes longer is not seen.
+
+    Returns:
+        A ``TablePolish`` with the batch axes of ``table``.
+
+    Raises:
+        ValueError, TypeError: see ``check_polishable``; a table whose last axis is not
+            ``n_cells`` or whose entries are not heading indices; bad settings.
+    """
+    check_polishable(params)
+    _check_settings(max_offset, max_rounds, params.n_headings)
+    table = np.asarray(table)
+    if table.ndim < 1 or table.shape[-1] != params.n_cells:
+        raise ValueError(f"table must have n_cells = {params.n_cells} entries along its last "
+                         f"axis, got shape {table.shape}")
+    if not np.issubdtype(table.dtype, np.integer) or table.min() < 0 or \
+            table.max() >= params.n_headings:
+        raise ValueError(f"table must hold heading indices in [0, {params.n_headings}), got "
+                         f"{table.dtype} values in [{table.min()}, {table.max()}]")
+    if max_steps is not None:
+        _checks.integer_at_least("max_steps", max_steps, 1)
+        params = dataclasses.replace(params, max_steps=min(params.max_steps, max_steps))
+    return _polish_tables(jnp.asarray(table, jnp.int32), params, max_offset, max_rounds)
+
+
+def greedy_table(actor, variables, params: EnvParams, rule: str = "mode") -> Array:
+    """(batch..., n_cells) the greedy heading of every cell of an actor's variables (any
+    leading batch axes)."""
+    def one(v):
+        return policy_head.greedy(actor.apply(v, jnp.arange(params.n_cells)), params, rule)
+
+    for _ in range(networks.batch_ndim(variables)):
+        one = jax.vmap(one)
+    return one(variables)
+
+
+def _with_cells_cloned(variables, source: Array):
+    """The variables with every cell c's table row taken from cell ``source[c]``: the
+    network then computes for c exactly what it computes for ``source[c]``. (A result's
+    rows are settled: deferred row Adam keeps its per-row moments in the optimiser state,
+    not in the variables.)"""
+    return networks.with_table(variables, jnp.take(networks.table(variables), source, axis=0))
+
+
+@jax.jit
+def _donor_sources(trained: Array, polished: Array) -> Array:
+    """For each cell: itself where its heading is unchanged, else a cell whose trained
+    heading is the polished one (the first such cell)."""
+    holders = jax.vmap(lambda h: jnp.argmax(trained == h))(polished)
+    return jnp.where(trained == polished, jnp.arange(trained.shape[0]), holders)
+
+
+def polish(result, policy: str = "final", max_offset: int = 3,
+           max_rounds: int = 500) -> Polished:
+    """Polishes a trained cell policy's greedy path by exact flights (see the module).
+
+    Args:
+        result: a ``TrainResult`` of a deterministic environment with discrete headings that
+            observes the cell.
+        policy: ``"final"`` (the run's ``params``) or ``"best"`` (its kept ``best_params``).
+        max_offset: each round tries, in every cell the greedy path visits, the headings
+            within this many of the cell's (default 3: 18 degrees of 60 headings each way).
+        max_rounds: stop after this many kept changes (default 500).
+
+    Returns:
+        A ``Polished``: the result with that policy replaced, the tables, and the greedy
+        arrival times before and after (in the training environment; ``apnjax.evaluate``
+        re-flies them finer).
+
+    Raises:
+        TypeError: ``result`` is not a ``TrainResult``.
+        ValueError: see ``check_polishable``; an unknown ``policy``; bad ``max_offset`` or
+            ``max_rounds``; a policy whose network has no cell table.
+    """
+    if not isinstance(result, training.TrainResult):
+        raise TypeError(f"result must be a TrainResult, got {type(result).__name__}")
+    _checks.one_of("policy", policy, training.POLICIES)
+    cfg = result.config
+    params = cfg.env
+    check_polishable(params)
+    _check_settings(max_offset, max_rounds, params.n_headings)
+    variables = result.policy_params(policy)
+    if not networks.has_table(variables):
+        raise ValueError("polish needs an actor with a cell table (a cell observation)")
+    actor = cell_batch.networks_for(cfg).actor
+    trained = greedy_table(actor, variables, params, cfg.greedy)
+    before = np.asarray(result.arrival_time if policy == "final" else result.state.best.time)
+    arriving = np.isfinite(before)
+    slowest = int(np.ceil(before[arriving].max() / params.dt)) if arriving.any() else None
+    polished = _polish_tables(trained, _flight_steps(params, slowest), max_offset, max_rounds,
+                              held_only=True)
+    flat_trained = trained.reshape(-1, params.n_cells)
+    flat_polished = polished.table.reshape(-1, params.n_cells)
+    sources = jax.vmap(_donor_sources)(flat_trained, flat_polished).reshape(trained.shape)
+    clone = _with_cells_cloned
+    for _ in range(networks.batch_ndim(variables)):
+        clone = jax.vmap(clone)
+    new_variables = clone(variables, sources)
+
+    if policy == "final":
+        greedy = evaluation.greedy_flights(new_variables, cfg)
+        state = result.state._replace(actor=result.state.actor._replace(params=new_variables))
+        result = result._replace(state=state, greedy=greedy)
+    else:
+        best = result.state.best._replace(params=new_variables, time=polished.time_after)
+        result = result._replace(state=result.state._replace(best=best))
+    return Polished(result=result, table=polished.table, time_before=polished.time_before,
+                    time_after=polished.time_after, rounds=polished.rounds,
+                    changed=(polished.table != trained).sum(axis=-1))
+
+
+__all__ = ["Polished", "TablePolish", "check_polishable", "greedy_table", "polish",
+           "polish_table"]
