@@ -1,17 +1,18 @@
 """Polishing a learned cell policy by exact flights: coordinate descent on its greedy table.
 
 A cell policy's greedy path is one deterministic flight, so in a deterministic environment
-the effect of changing one cell's heading is known exactly by flying it again. ``polish``
-does that from a trained policy: it flies the greedy path; for every cell the path visits
-and every heading within ``max_offset`` of the cell's, it flies the path with that one
-cell changed; it keeps the change that arrives soonest, if any arrives sooner than now, and
-starts again, until no one-cell change helps (a local optimum) or after ``max_rounds``.
+the effect of changing headings is known exactly by flying the path again. ``polish`` does
+that from a trained policy. A round flies the greedy path and takes the distinct cells it
+visits, in the order visited; for every run of them (each start; lengths 1, 2, 4, ... up to
+all) and every turn of 1 to ``max_offset`` headings either way, it flies the path with that
+run of cells turned. It keeps the change that arrives soonest, if that beats the current
+path, and starts again, until no change helps (a local optimum) or after ``max_rounds``.
 
 Why: a policy-gradient learner sees a heading's worth only through sampled returns. Along
-linear-I's learned path one heading (6 degrees) nearer the optimum's saves about 0.01% of
-T* a step, far below the noise of the returns it is measured in, and under the sampling
-noise itself an aim inside the ball earns the most (BENCHMARKS.md, "Polishing the greedy
-policy"). The exact flights see such differences at once.
+linear-I's learned path, one heading (6 degrees) nearer the optimum's saves about 0.01% of
+T* a step, far below the spread of the returns it is measured in; the learned paths aim
+inside the target ball and stay there (BENCHMARKS.md, "Polishing the greedy path by exact
+flights" and the sections before it). Exact flights see such differences at once.
 
 This is not learning from exploration: it is a local search that reads only the arrival
 time of the greedy flight (what ``apnjax.evaluate`` reports; not the reward, so it also
