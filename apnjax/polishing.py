@@ -106,7 +106,8 @@ def check_polishable(params: EnvParams) -> None:
                          "headings")
     if params.stochastic:
         raise ValueError("polish needs a deterministic environment (translational_diffusion "
-                         "= rotational_diffusion = 0): one flight must tell a change's worth")
+                         "and rotational_diffusion None): one flight must tell a change's "
+                         "worth")
     if not params.sees_cell:
         raise ValueError(f"polish needs a cell policy (observation ('cell',)), got "
                          f"observation {params.observation}")
@@ -130,7 +131,7 @@ def _flight_time(table: Array, params: EnvParams) -> tuple[Array, environment.Tr
 
 def _visited_cells(trajectory: environment.Trajectory, params: EnvParams):
     """(cells, valid): the distinct cells the flight's live steps start in, in the order
-    first visited, padded to the flight's length."""
+    first visited, padded to the episode limit (``max_steps``) with invalid entries."""
     cells = jax.vmap(lambda position: environment.cell_index(position, params))(
         trajectory.positions[:-1])
     steps = cells.shape[0]
@@ -167,39 +168,40 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
     # In a network's table a heading that no cell holds has no row to take (see ``polish``).
     held = jnp.zeros(n_headings, bool).at[table].set(True) | (not held_only)
 
-    def shifted(table, rank, first, length, offset, cell):
-        return _turned(table, rank, first, length, offset, cell, n_headings)
-
     def best_change(table, trajectory):
         cells, valid = _visited_cells(trajectory, params)
-        steps = cells.shape[0]
+        steps = cells.shape[0]  # the episode limit: visited cells padded to it
         rank = _visit_ranks(cells, valid, params.n_cells)
         first, length, offset = (a.ravel() for a in jnp.meshgrid(
             jnp.arange(steps), jnp.asarray(_run_lengths(steps)), offsets, indexing="ij"))
 
         def time_of(first, length, offset):
             def policy(_, cell):
-                return shifted(table, rank, first, length, offset, cell)
+                return _turned(table, rank, first, length, offset, cell, n_headings)
 
             trajectory = environment.rollout(jax.random.key(0), params, policy)
             return jnp.where(trajectory.arrived, trajectory.time, jnp.inf)
 
         def all_held(first, length, offset):
-            return jnp.all(held[shifted(table, rank, first, length, offset, cells)])
+            return jnp.all(held[_turned(table, rank, first, length, offset, cells,
+                                        n_headings)])
 
+        # Runs that start past the last visited cell are flown too (static shapes) and
+        # masked; runs that reach past it repeat shorter ones.
         times = jax.vmap(time_of)(first, length, offset)
         allowed = (first < valid.sum()) & jax.vmap(all_held)(first, length, offset)
         times = jnp.where(allowed, times, jnp.inf)
         best = jnp.argmin(times)
-        moved = jax.vmap(lambda c: shifted(table, rank, first[best], length[best],
-                                           offset[best], c))(jnp.arange(params.n_cells))
-        return moved, times[best]
+        turned = jax.vmap(lambda c: _turned(table, rank, first[best], length[best],
+                                            offset[best], c, n_headings))(
+            jnp.arange(params.n_cells))
+        return turned, times[best]
 
     def body(carry):
         table, time, trajectory, rounds, _ = carry
-        moved, new_time = best_change(table, trajectory)
+        turned, new_time = best_change(table, trajectory)
         better = new_time < time * (1.0 - _RELATIVE_TOLERANCE)
-        table = jnp.where(better, moved, table)
+        table = jnp.where(better, turned, table)
         time, trajectory = _flight_time(table, params)
         return table, time, trajectory, rounds + better, better
 
@@ -224,8 +226,10 @@ def _polish_tables(tables: Array, params: EnvParams, max_offset: int, max_rounds
 
 
 def _flight_steps(params: EnvParams, slowest_steps: int | None) -> EnvParams:
-    """The environment with its episode limit cut to what a faster flight may take: a path of
-    fewer steps' worth of time cannot take more steps than the slowest arriving path."""
+    """The environment with its episode limit cut to the slowest arriving path's steps plus
+    ``_SPARE_STEPS`` (unchanged where none arrives). A change is kept only if it arrives
+    sooner than its seed's path, so an arriving seed sees every change it could keep; a seed
+    whose path does not arrive sees only changes that arrive within the cut limit."""
     if slowest_steps is None:
         return params
     return dataclasses.replace(params, max_steps=min(params.max_steps,
@@ -236,10 +240,14 @@ def polish_table(table, params: EnvParams, max_offset: int = 3, max_rounds: int 
                  max_steps: int | None = None) -> TablePolish:
     """Polishes heading tables by coordinate descent with exact flights (``polish``'s core).
 
+    Unlike ``polish``, every heading may be tried (a bare table needs no network row to
+    take it from).
+
     Args:
         table: (..., n_cells) integer heading index of every cell; leading axes are batched.
         params: the environment (``check_polishable``).
-        max_offset: the headings tried in a cell are those within this many of its own.
+        max_offset: the runs of visited cells are turned by 1 to this many headings, either
+            way.
         max_rounds: stop after this many kept changes.
         max_steps: the flights' episode limit (default ``params.max_steps``); a change whose
             flight takes longer is not seen.
@@ -254,11 +262,12 @@ def polish_table(table, params: EnvParams, max_offset: int = 3, max_rounds: int 
     check_polishable(params)
     _check_settings(max_offset, max_rounds, params.n_headings)
     table = np.asarray(table)
-    if table.ndim < 1 or table.shape[-1] != params.n_cells:
+    if not np.issubdtype(table.dtype, np.integer):
+        raise ValueError(f"table must hold integer heading indices, got dtype {table.dtype}")
+    if table.ndim < 1 or table.shape[-1] != params.n_cells or table.size == 0:
         raise ValueError(f"table must have n_cells = {params.n_cells} entries along its last "
                          f"axis, got shape {table.shape}")
-    if not np.issubdtype(table.dtype, np.integer) or table.min() < 0 or \
-            table.max() >= params.n_headings:
+    if table.min() < 0 or table.max() >= params.n_headings:
         raise ValueError(f"table must hold heading indices in [0, {params.n_headings}), got "
                          f"{table.dtype} values in [{table.min()}, {table.max()}]")
     if max_steps is not None:
@@ -302,19 +311,23 @@ def polish(result, policy: str = "final", max_offset: int = 3,
         result: a ``TrainResult`` of a deterministic environment with discrete headings that
             observes the cell.
         policy: ``"final"`` (the run's ``params``) or ``"best"`` (its kept ``best_params``).
-        max_offset: each round tries, in every cell the greedy path visits, the headings
-            within this many of the cell's (default 3: 18 degrees of 60 headings each way).
+        max_offset: each round turns runs of the cells the greedy path visits by 1 to this
+            many headings either way (default 3: 18 degrees of 60 headings). Only headings
+            that some cell of the trained table holds are tried: a changed cell takes such a
+            cell's row.
         max_rounds: stop after this many kept changes (default 500).
 
     Returns:
         A ``Polished``: the result with that policy replaced, the tables, and the greedy
         arrival times before and after (in the training environment; ``apnjax.evaluate``
-        re-flies them finer).
+        re-flies them finer). A seed whose greedy path does not arrive is searched with
+        flights no longer than the slowest arriving seed's steps plus 16 (``max_steps``
+        where none arrives).
 
     Raises:
         TypeError: ``result`` is not a ``TrainResult``.
         ValueError: see ``check_polishable``; an unknown ``policy``; bad ``max_offset`` or
-            ``max_rounds``; a policy whose network has no cell table.
+            ``max_rounds``.
     """
     if not isinstance(result, training.TrainResult):
         raise TypeError(f"result must be a TrainResult, got {type(result).__name__}")
@@ -324,8 +337,6 @@ def polish(result, policy: str = "final", max_offset: int = 3,
     check_polishable(params)
     _check_settings(max_offset, max_rounds, params.n_headings)
     variables = result.policy_params(policy)
-    if not networks.has_table(variables):
-        raise ValueError("polish needs an actor with a cell table (a cell observation)")
     actor = cell_batch.networks_for(cfg).actor
     trained = greedy_table(actor, variables, params, cfg.greedy)
     before = np.asarray(result.arrival_time if policy == "final" else result.state.best.time)

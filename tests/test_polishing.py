@@ -89,7 +89,7 @@ def test_a_polished_policy_is_never_slower_and_its_network_computes_the_table(tr
     polished = apnjax.polish(trained)
     before, after = np.asarray(polished.time_before), np.asarray(polished.time_after)
     np.testing.assert_array_equal(before, np.asarray(trained.arrival_time))
-    assert np.all(after <= before)
+    assert np.all(np.asarray(polished.rounds) > 0) and np.all(after < before)
     # The network itself now computes the polished headings and flies the polished path.
     new_params = polished.result.params
     np.testing.assert_array_equal(_table(trained, new_params), polished.table)
@@ -110,6 +110,24 @@ def test_a_polished_policy_is_never_slower_and_its_network_computes_the_table(tr
     np.testing.assert_array_equal(_table(trained, loaded.params), polished.table)
 
 
+def test_polish_tries_only_headings_the_network_holds_and_its_cut_flights_miss_nothing(
+        trained):
+    polished = apnjax.polish(trained)
+    old_table = _table(trained, trained.params)
+    for seed in range(old_table.shape[0]):
+        assert set(np.asarray(polished.table[seed])) <= set(old_table[seed])
+    # With every flight to the full episode limit the search keeps the same changes, since
+    # an arriving seed keeps only changes that arrive sooner than its own path.
+    arriving = np.isfinite(np.asarray(trained.arrival_time))
+    assert arriving.any()
+    uncut = polishing._polish_tables(jnp.asarray(old_table), trained.config.env, 3, 500,
+                                     held_only=True)
+    np.testing.assert_array_equal(np.asarray(uncut.table)[arriving],
+                                  np.asarray(polished.table)[arriving])
+    np.testing.assert_array_equal(np.asarray(uncut.time_after)[arriving],
+                                  np.asarray(polished.time_after)[arriving])
+
+
 def test_polishing_a_polished_policy_changes_nothing(trained):
     once = apnjax.polish(trained, max_rounds=3)
     fully = apnjax.polish(trained)
@@ -127,6 +145,7 @@ def test_polishing_the_kept_policy_replaces_it_and_its_time(trained):
     np.testing.assert_array_equal(np.asarray(polished.result.state.best.time),
                                   np.asarray(polished.time_after))
     assert polished.result.params is trained.params
+    assert np.any(np.asarray(polished.changed) > 0)
 
 
 def test_the_paper_recipes_policy_is_polished_the_same_way():
@@ -148,10 +167,13 @@ def test_polish_refuses_what_one_flight_cannot_judge(trained):
         apnjax.polish(trained, max_offset=4)  # 8 headings
     with pytest.raises(ValueError, match="max_rounds"):
         apnjax.polish(trained, max_rounds=-1)
+    with pytest.raises(TypeError, match="max_offset"):
+        apnjax.polish(trained, max_offset=1.5)
     for change, match in ((dict(rotational_diffusion=0.1), "deterministic"),
                           (dict(n_headings=None), "finite heading set"),
                           (dict(observation=("position",)), "cell policy"),
-                          (dict(start_box=(-0.5, 0.5, -0.5, 0.5)), "start_box")):
+                          (dict(start_box=(-0.5, 0.5, -0.5, 0.5)), "start_box"),
+                          (dict(target_box=(4.0, 5.0, -0.5, 0.5)), "target_box")):
         with pytest.raises(ValueError, match=match):
             polishing.check_polishable(dataclasses.replace(STILL, **change))
     with pytest.raises(TypeError, match="EnvParams"):
