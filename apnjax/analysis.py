@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from apnjax import env as environment
-from apnjax.agents import cell_batch, networks, policy_head
+from apnjax import polishing
+from apnjax.agents import cell_batch, networks
 from apnjax.env import EnvParams
 from apnjax.optimal.gap import resample_path
 
@@ -47,9 +48,8 @@ def policy_headings(result, seed: int) -> np.ndarray:
     read by the run's ``config.greedy`` rule."""
     cfg = result.config
     actor = cell_batch.networks_for(cfg).actor
-    outputs = actor.apply(_seed_params(result.state.actor.params, seed),
-                          jnp.arange(cfg.env.n_cells))
-    greedy = policy_head.greedy(outputs, cfg.env, cfg.greedy)
+    greedy = polishing.greedy_table(actor, _seed_params(result.state.actor.params, seed),
+                                    cfg.env, cfg.greedy)
     return _cell_grid(jnp.mod(environment.heading_of(greedy, cfg.env), 2.0 * jnp.pi), cfg.env)
 
 
