@@ -3,16 +3,37 @@
 A cell policy's greedy path is one deterministic flight, so in a deterministic environment
 the effect of changing headings is known exactly by flying the path again. ``polish`` does
 that from a trained policy. A round flies the greedy path and takes the distinct cells it
-visits, in the order visited; for every run of them (each start; lengths 1, 2, 4, ... up to
-all) and every turn of 1 to ``max_offset`` headings either way, it flies the path with that
-run of cells turned. It keeps the change that arrives soonest, if that beats the current
-path, and starts again, until no change helps (a local optimum) or after ``max_rounds``.
+visits, in the order visited. For every run of them (each start; lengths 1, 2, 4, ... up to
+all), every turn of 1 to ``max_offset`` headings either way and every kind of move, it flies
+the path with the move made:
+
+- ``"turn"``: the run is turned;
+- ``"bump"``: the run is turned and the next run of the same length turned back, so the path
+  is set aside over that stretch and goes on in its old direction;
+- ``"shift"``: the same, with a stretch of that length between the turn and the turn back.
+
+It keeps the change that arrives soonest, if that beats the current path, and starts again,
+until no change helps (a local optimum) or after ``max_rounds``. A move sets the path into
+cells it did not visit before, whose headings the training never shaped; with ``inherit``
+(the default) such a cell takes, when the path first enters it, the heading of the step
+before, so a path set aside goes on as it was flying instead of at a heading its new cells
+happen to hold. Inheriting starts once the path arrives: a path that does not is searched
+with the policy's own headings in its new cells, which know the way to the target better
+than the heading it is lost on.
 
 Why: a policy-gradient learner sees a heading's worth only through sampled returns. Along
 linear-I's learned path, one heading (6 degrees) nearer the optimum's saves about 0.01% of
 T* a step, far below the spread of the returns it is measured in; the learned paths aim
 inside the target ball and stay there (BENCHMARKS.md, "Polishing the greedy path by exact
-flights" and the sections before it). Exact flights see such differences at once.
+flights" and the sections before it). Exact flights see such differences at once. Turns
+alone stop at a local optimum (linear-I: a median +0.37% against the +0.08% of a cell policy
+built from exact optima): a turn sends the whole rest of the path into new cells, whose
+trained headings it then flies. Bumps and shifts, with inherited headings, move the path
+sideways and keep the rest of it, and reach +0.16-0.19% (BENCHMARKS.md, "Moves that set
+the path aside").
+
+The tables of a batch (the seeds) are searched one after another, each for its own number
+of rounds; a round's flights (thousands: every run, turn and move) are vmapped.
 
 This is not learning from exploration: it is a local search that reads only the arrival
 time of the greedy flight (what ``apnjax.evaluate`` reports; not the reward, so it also
@@ -50,6 +71,8 @@ Array = jax.Array
 _RELATIVE_TOLERANCE = 1e-6
 # Steps beyond the slowest arriving greedy path that a polishing flight may take.
 _SPARE_STEPS = 16
+
+MOVES = ("turn", "bump", "shift")
 
 
 class Polished(NamedTuple):
@@ -116,12 +139,20 @@ def check_polishable(params: EnvParams) -> None:
                          "environment has a start_box or target_box")
 
 
-def _check_settings(max_offset, max_rounds, n_headings: int) -> None:
+def _check_settings(max_offset, max_rounds, n_headings: int, moves, inherit) -> tuple:
+    """Checks the search's settings; returns ``moves`` as a tuple of kind indices."""
     _checks.integer_at_least("max_offset", max_offset, 1)
     if 2 * max_offset >= n_headings:
         raise ValueError(f"max_offset must be below n_headings / 2 = {n_headings / 2:g}, "
                          f"got {max_offset}")
     _checks.integer_at_least("max_rounds", max_rounds, 0)
+    if isinstance(moves, str) or not isinstance(moves, (tuple, list)) or not moves:
+        raise ValueError(f"moves must be a non-empty tuple of {MOVES}, got {moves!r}")
+    for move in moves:
+        _checks.one_of("moves", move, MOVES)
+    if not isinstance(inherit, (bool, np.bool_)):
+        raise TypeError(f"inherit must be a bool, got {type(inherit).__name__}")
+    return tuple(sorted({MOVES.index(move) for move in moves}))
 
 
 def _flight_time(table: Array, params: EnvParams) -> tuple[Array, environment.Trajectory]:
@@ -154,54 +185,114 @@ def _visit_ranks(cells: Array, valid: Array, n_cells: int) -> Array:
         jnp.where(valid, cells, n_cells)].set(jnp.arange(cells.shape[0]), mode="drop")
 
 
-def _turned(table: Array, rank: Array, first, length, offset, cell, n_headings: int):
-    """Cell ``cell``'s heading with the run [first, first + length) of visited cells (by
-    their ``rank``) turned by ``offset`` headings."""
-    inside = (rank[cell] >= first) & (rank[cell] - first < length)
-    return jnp.where(inside, (table[cell] + offset) % n_headings, table[cell])
+def _moved(table: Array, rank: Array, first, length, offset, kind, cell, n_headings: int):
+    """Cell ``cell``'s heading after a move (kind: the index in ``MOVES``): the run
+    [first, first + length) of visited cells (by their ``rank``) turned by ``offset``
+    headings; for a bump the next ``length`` cells turned back by ``-offset``, for a shift
+    the ``length`` cells after a stretch of ``length`` more."""
+    place = rank[cell] - first  # an unvisited cell's lies past every run
+    turned = (place >= 0) & (place < length)
+    back_from = jnp.where(kind == MOVES.index("shift"), 2 * length, length)
+    back = (kind != MOVES.index("turn")) & (place >= back_from) & (place < back_from + length)
+    heading = table[cell] + jnp.where(turned, offset, 0) - jnp.where(back, offset, 0)
+    return heading % n_headings
+
+
+def _inheriting_flight(heading_of, visited: Array, params: EnvParams):
+    """The greedy flight where a cell with ``visited[cell]`` takes ``heading_of(cell)`` and
+    any other cell, on the path's first entry, the heading of the step before (which it keeps
+    on a revisit).
+
+    Returns:
+        (arrival time or inf, entered, headings, count): the first ``count`` entries of
+        ``entered`` are the cells that inherited, ``headings`` what they took.
+    """
+    slots = params.max_steps
+    state = environment.EnvState(position=jnp.asarray(params.start, jnp.float32),
+                                 step=jnp.int32(0), time=jnp.float32(0.0), target=None)
+
+    def one_step(carry, _):
+        state, done, arrived, previous, entered, headings, count = carry
+        cell = environment.cell_index(state.position, params)
+        match = (entered == cell) & (jnp.arange(slots) < count)
+        new = ~visited[cell] & ~match.any()
+        heading = jnp.where(visited[cell], heading_of(cell),
+                            jnp.where(new, previous, headings[jnp.argmax(match)]))
+        record = ~done & new
+        entered = jnp.where(record, entered.at[count].set(cell), entered)
+        headings = jnp.where(record, headings.at[count].set(heading), headings)
+        _, next_state, _, terminated, _, info = environment.step(
+            jax.random.key(0), state, heading, params)
+        live = ~done
+        state = jax.tree.map(lambda new, old: jnp.where(live, new, old), next_state, state)
+        arrived = arrived | (live & info["arrived"])
+        done = done | (live & terminated) | (state.step >= slots)
+        return (state, done, arrived, jnp.where(live, heading, previous), entered, headings,
+                count + record), None
+
+    empty = jnp.zeros(slots, jnp.int32)
+    start = (state, jnp.bool_(False), jnp.bool_(False), jnp.int32(0), empty, empty,
+             jnp.int32(0))
+    (state, _, arrived, _, entered, headings, count), _ = jax.lax.scan(
+        one_step, start, None, length=slots)
+    return jnp.where(arrived, state.time, jnp.inf), entered, headings, count
 
 
 def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: int,
-                held_only: bool):
-    n_headings = params.n_headings
+                held_only: bool, kinds: tuple, inherit: bool):
+    n_headings, n_cells = params.n_headings, params.n_cells
     offsets = jnp.concatenate([-jnp.arange(1, max_offset + 1), jnp.arange(1, max_offset + 1)])
     # In a network's table a heading that no cell holds has no row to take (see ``polish``).
+    # Inherited headings need no check: each is one a moved or kept visited cell holds.
     held = jnp.zeros(n_headings, bool).at[table].set(True) | (not held_only)
 
-    def best_change(table, trajectory):
+    def fly(heading_of, visited):
+        if inherit:
+            return _inheriting_flight(heading_of, visited, params)
+        trajectory = environment.rollout(jax.random.key(0), params,
+                                         lambda _, cell: heading_of(cell))
+        none = jnp.zeros(params.max_steps, jnp.int32)
+        return trajectory.arrival_time, none, none, jnp.int32(0)
+
+    def best_change(table, time, trajectory):
         cells, valid = _visited_cells(trajectory, params)
         steps = cells.shape[0]  # the episode limit: visited cells padded to it
-        rank = _visit_ranks(cells, valid, params.n_cells)
-        first, length, offset = (a.ravel() for a in jnp.meshgrid(
-            jnp.arange(steps), jnp.asarray(_run_lengths(steps)), offsets, indexing="ij"))
+        rank = _visit_ranks(cells, valid, n_cells)
+        # A path that does not arrive yet is better guided to the target by the headings
+        # the policy learned in its new cells: inheriting starts once it arrives.
+        visited = jnp.zeros(n_cells, bool).at[jnp.where(valid, cells, n_cells)].set(
+            True, mode="drop") | ~jnp.isfinite(time)
+        first, length, offset, kind = (a.ravel() for a in jnp.meshgrid(
+            jnp.arange(steps), jnp.asarray(_run_lengths(steps)), offsets, jnp.asarray(kinds),
+            indexing="ij"))
 
-        def time_of(first, length, offset):
-            def policy(_, cell):
-                return _turned(table, rank, first, length, offset, cell, n_headings)
+        def moved(first, length, offset, kind, cell):
+            return _moved(table, rank, first, length, offset, kind, cell, n_headings)
 
-            trajectory = environment.rollout(jax.random.key(0), params, policy)
-            return jnp.where(trajectory.arrived, trajectory.time, jnp.inf)
+        def time_of(first, length, offset, kind):
+            return fly(lambda cell: moved(first, length, offset, kind, cell), visited)[0]
 
-        def all_held(first, length, offset):
-            return jnp.all(held[_turned(table, rank, first, length, offset, cells,
-                                        n_headings)])
+        def all_held(first, length, offset, kind):
+            return jnp.all(held[moved(first, length, offset, kind, cells)])
 
         # Runs that start past the last visited cell are flown too (static shapes) and
         # masked; runs that reach past it repeat shorter ones.
-        times = jax.vmap(time_of)(first, length, offset)
-        allowed = (first < valid.sum()) & jax.vmap(all_held)(first, length, offset)
+        times = jax.vmap(time_of)(first, length, offset, kind)
+        allowed = (first < valid.sum()) & jax.vmap(all_held)(first, length, offset, kind)
         times = jnp.where(allowed, times, jnp.inf)
         best = jnp.argmin(times)
-        turned = jax.vmap(lambda c: _turned(table, rank, first[best], length[best],
-                                            offset[best], c, n_headings))(
-            jnp.arange(params.n_cells))
-        return turned, times[best]
+        changed = jax.vmap(lambda cell: moved(first[best], length[best], offset[best],
+                                              kind[best], cell))(jnp.arange(n_cells))
+        _, entered, headings, count = fly(lambda cell: changed[cell], visited)
+        changed = changed.at[jnp.where(jnp.arange(entered.shape[0]) < count, entered,
+                                       n_cells)].set(headings, mode="drop")
+        return changed, times[best]
 
     def body(carry):
         table, time, trajectory, rounds, _ = carry
-        turned, new_time = best_change(table, trajectory)
+        changed, new_time = best_change(table, time, trajectory)
         better = new_time < time * (1.0 - _RELATIVE_TOLERANCE)
-        table = jnp.where(better, turned, table)
+        table = jnp.where(better, changed, table)
         time, trajectory = _flight_time(table, params)
         return table, time, trajectory, rounds + better, better
 
@@ -215,14 +306,23 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
     return TablePolish(table, start_time, time, rounds)
 
 
-@functools.partial(jax.jit, static_argnames=("max_offset", "max_rounds", "held_only"))
+@functools.partial(jax.jit, static_argnames=("max_offset", "max_rounds", "held_only", "kinds",
+                                             "inherit"))
 def _polish_tables(tables: Array, params: EnvParams, max_offset: int, max_rounds: int,
-                   held_only: bool = False):
+                   held_only: bool = False, kinds: tuple = (0, 1, 2), inherit: bool = True):
     one = functools.partial(_polish_one, params=params, max_offset=max_offset,
-                            max_rounds=max_rounds, held_only=held_only)
-    for _ in range(tables.ndim - 1):
-        one = jax.vmap(one)
-    return one(tables)
+                            max_rounds=max_rounds, held_only=held_only, kinds=kinds,
+                            inherit=inherit)
+    flat = tables.reshape(-1, tables.shape[-1])
+    # One table after another: each stops after its own rounds, where under vmap every
+    # table would run as many rounds as the slowest (3x the time on linear-I); a round's
+    # thousands of flights are batch enough. The reported times are flown again batched,
+    # as evaluations fly them, so that they agree to the bit (XLA's batched and unbatched
+    # transcendental functions can differ in the last place).
+    out = jax.lax.map(one, flat)
+    flown = jax.vmap(lambda table: _flight_time(table, params)[0])
+    out = out._replace(time_before=flown(flat), time_after=flown(out.table))
+    return jax.tree.map(lambda a: a.reshape(tables.shape[:-1] + a.shape[1:]), out)
 
 
 def _flight_steps(params: EnvParams, slowest_steps: int | None) -> EnvParams:
@@ -236,8 +336,9 @@ def _flight_steps(params: EnvParams, slowest_steps: int | None) -> EnvParams:
                                                      slowest_steps + _SPARE_STEPS))
 
 
-def polish_table(table, params: EnvParams, max_offset: int = 3, max_rounds: int = 500,
-                 max_steps: int | None = None) -> TablePolish:
+def polish_table(table, params: EnvParams, max_offset: int = 2, max_rounds: int = 500,
+                 max_steps: int | None = None, moves=MOVES,
+                 inherit: bool = True) -> TablePolish:
     """Polishes heading tables by coordinate descent with exact flights (``polish``'s core).
 
     Unlike ``polish``, every heading may be tried (a bare table needs no network row to
@@ -251,6 +352,9 @@ def polish_table(table, params: EnvParams, max_offset: int = 3, max_rounds: int 
         max_rounds: stop after this many kept changes.
         max_steps: the flights' episode limit (default ``params.max_steps``); a change whose
             flight takes longer is not seen.
+        moves: the kinds of move a round tries, any of ``MOVES`` (see the module).
+        inherit: cells a moved path enters for the first time take the heading of the step
+            before (see the module); else they keep the table's.
 
     Returns:
         A ``TablePolish`` with the batch axes of ``table``.
@@ -260,7 +364,7 @@ def polish_table(table, params: EnvParams, max_offset: int = 3, max_rounds: int 
             ``n_cells`` or whose entries are not heading indices; bad settings.
     """
     check_polishable(params)
-    _check_settings(max_offset, max_rounds, params.n_headings)
+    kinds = _check_settings(max_offset, max_rounds, params.n_headings, moves, inherit)
     table = np.asarray(table)
     if not np.issubdtype(table.dtype, np.integer):
         raise ValueError(f"table must hold integer heading indices, got dtype {table.dtype}")
@@ -273,7 +377,8 @@ def polish_table(table, params: EnvParams, max_offset: int = 3, max_rounds: int 
     if max_steps is not None:
         _checks.integer_at_least("max_steps", max_steps, 1)
         params = dataclasses.replace(params, max_steps=min(params.max_steps, max_steps))
-    return _polish_tables(jnp.asarray(table, jnp.int32), params, max_offset, max_rounds)
+    return _polish_tables(jnp.asarray(table, jnp.int32), params, max_offset, max_rounds,
+                          kinds=kinds, inherit=bool(inherit))
 
 
 def greedy_table(actor, variables, params: EnvParams, rule: str = "mode") -> Array:
@@ -303,8 +408,8 @@ def _donor_sources(trained: Array, polished: Array) -> Array:
     return jnp.where(trained == polished, jnp.arange(trained.shape[0]), holders)
 
 
-def polish(result, policy: str = "final", max_offset: int = 3,
-           max_rounds: int = 500) -> Polished:
+def polish(result, policy: str = "final", max_offset: int = 2, max_rounds: int = 500,
+           moves=MOVES, inherit: bool = True) -> Polished:
     """Polishes a trained cell policy's greedy path by exact flights (see the module).
 
     Args:
@@ -312,10 +417,14 @@ def polish(result, policy: str = "final", max_offset: int = 3,
             observes the cell.
         policy: ``"final"`` (the run's ``params``) or ``"best"`` (its kept ``best_params``).
         max_offset: each round turns runs of the cells the greedy path visits by 1 to this
-            many headings either way (default 3: 18 degrees of 60 headings). Only headings
+            many headings either way (default 2: 12 degrees of 60 headings). Only headings
             that some cell of the trained table holds are tried: a changed cell takes such a
             cell's row.
         max_rounds: stop after this many kept changes (default 500).
+        moves: the kinds of move a round tries, any of ``MOVES`` (default all three: see
+            the module).
+        inherit: cells a moved path enters for the first time take the heading of the step
+            before (default); else they keep the trained policy's.
 
     Returns:
         A ``Polished``: the result with that policy replaced, the tables, and the greedy
@@ -325,9 +434,10 @@ def polish(result, policy: str = "final", max_offset: int = 3,
         where none arrives).
 
     Raises:
-        TypeError: ``result`` is not a ``TrainResult``.
-        ValueError: see ``check_polishable``; an unknown ``policy``; bad ``max_offset`` or
-            ``max_rounds``.
+        TypeError: ``result`` is not a ``TrainResult``; a non-integer ``max_offset`` or
+            ``max_rounds``; a non-bool ``inherit``.
+        ValueError: see ``check_polishable``; an unknown ``policy``; bad ``max_offset``,
+            ``max_rounds`` or ``moves``.
     """
     if not isinstance(result, training.TrainResult):
         raise TypeError(f"result must be a TrainResult, got {type(result).__name__}")
@@ -335,7 +445,7 @@ def polish(result, policy: str = "final", max_offset: int = 3,
     cfg = result.config
     params = cfg.env
     check_polishable(params)
-    _check_settings(max_offset, max_rounds, params.n_headings)
+    kinds = _check_settings(max_offset, max_rounds, params.n_headings, moves, inherit)
     variables = result.policy_params(policy)
     actor = cell_batch.networks_for(cfg).actor
     trained = greedy_table(actor, variables, params, cfg.greedy)
@@ -343,7 +453,7 @@ def polish(result, policy: str = "final", max_offset: int = 3,
     arriving = np.isfinite(before)
     slowest = int(np.ceil(before[arriving].max() / params.dt)) if arriving.any() else None
     polished = _polish_tables(trained, _flight_steps(params, slowest), max_offset, max_rounds,
-                              held_only=True)
+                              held_only=True, kinds=kinds, inherit=bool(inherit))
     flat_trained = trained.reshape(-1, params.n_cells)
     flat_polished = polished.table.reshape(-1, params.n_cells)
     sources = jax.vmap(_donor_sources)(flat_trained, flat_polished).reshape(trained.shape)
@@ -364,5 +474,5 @@ def polish(result, policy: str = "final", max_offset: int = 3,
                     changed=(polished.table != trained).sum(axis=-1))
 
 
-__all__ = ["Polished", "TablePolish", "check_polishable", "greedy_table", "polish",
+__all__ = ["MOVES", "Polished", "TablePolish", "check_polishable", "greedy_table", "polish",
            "polish_table"]

@@ -5,6 +5,7 @@ from the start of the process's training, compilation included.
     python benchmarks/polish.py                         # linear-I, 20 seeds, 1,000 updates
     python benchmarks/polish.py --updates 1600 --json out.json
     python benchmarks/polish.py --preset shear-II --reward paper
+    python benchmarks/polish.py --moves turn --max-offset 3 --no-inherit   # session 38's
 
 The recipe is ``time_to_optimum.RECIPE`` (PPO, Monte-Carlo advantages, the learning rate
 decaying to 5% over the run) with ``n_updates`` replaced, on the preset's environment with the
@@ -58,7 +59,11 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=1000)
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--key", type=int, default=0)
-    parser.add_argument("--max-offset", type=int, default=3)
+    parser.add_argument("--max-offset", type=int, default=2)
+    parser.add_argument("--moves", nargs="+", default=list(apnjax.polishing.MOVES),
+                        choices=apnjax.polishing.MOVES)
+    parser.add_argument("--no-inherit", action="store_true",
+                        help="new cells keep the trained headings")
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args()
 
@@ -78,13 +83,15 @@ def main() -> None:
     trained = time.perf_counter() - started
     figures = dict(preset=args.preset, reward=args.reward, seeds=args.seeds, key=args.key,
                    updates=args.updates, recipe=RECIPE, max_offset=args.max_offset,
+                   moves=args.moves, inherit=not args.no_inherit,
                    reference_time=float(reference.time), train_seconds=trained,
                    jax=jax.__version__, cpu_count=os.cpu_count())
     print(f"trained in {trained:.1f} s (compilation included)")
     for policy in ("final", "best"):
         before = _gaps(apnjax.evaluate(result, reference=reference, policy=policy))
         begun = time.perf_counter()
-        polished = apnjax.polish(result, policy=policy, max_offset=args.max_offset)
+        polished = apnjax.polish(result, policy=policy, max_offset=args.max_offset,
+                                 moves=tuple(args.moves), inherit=not args.no_inherit)
         jax.block_until_ready(polished.table)
         seconds = time.perf_counter() - begun
         after = _gaps(apnjax.evaluate(polished.result, reference=reference, policy=policy))

@@ -29,29 +29,141 @@ def test_in_still_water_it_straightens_a_tilted_path_to_the_straight_line():
     assert bool(flight.arrived) and float(flight.time) == float(polished.time_after)
 
 
+def _visited(table, params=STILL):
+    """The distinct cells a table's flight visits (its live steps' starts), in order."""
+    flight = env.rollout(jax.random.key(0), params, lambda _, cell: jnp.asarray(table)[cell])
+    cells = np.asarray(env.cell_index(flight.positions[:-1], params))[np.asarray(flight.live)]
+    return list(dict.fromkeys(cells.tolist()))
+
+
 def test_a_round_changes_only_cells_the_path_visits():
     # 12 degrees off: the path leaves the domain; turning every cell at once would fly the
-    # straight line, but a round may turn only the cells this path visits.
+    # straight line, but a round may turn only the cells this path visits (and, inheriting,
+    # set the cells its new path enters to the heading it flies on with).
     tilted = np.full(STILL.n_cells, 2)
-    flight = env.rollout(jax.random.key(0), STILL, lambda _, cell: jnp.asarray(tilted)[cell])
-    visited = np.unique(np.asarray(env.cell_index(flight.positions[:-1], STILL))[
-        np.asarray(flight.live)])
-    polished = polishing.polish_table(tilted, STILL, max_rounds=1)
-    changed = np.flatnonzero(np.asarray(polished.table) != tilted)
-    assert int(polished.rounds) == 1 and changed.size > 0
-    assert set(changed) <= set(visited)
+    for inherit in (False, True):
+        polished = polishing.polish_table(tilted, STILL, max_rounds=1, inherit=inherit)
+        changed = np.flatnonzero(np.asarray(polished.table) != tilted)
+        assert int(polished.rounds) == 1 and changed.size > 0
+        allowed = set(_visited(tilted)) | (set(_visited(polished.table)) if inherit else set())
+        assert set(changed) <= allowed
 
 
-def test_a_run_turns_only_visited_cells_however_long_it_is():
-    cells, valid = jnp.array([5, 2, 7, 0, 0]), jnp.array([True, True, True, False, False])
+def test_a_move_changes_only_visited_cells_however_long_its_run_is():
+    cells, valid = jnp.array([5, 2, 7, 4, 0]), jnp.array([True, True, True, True, False])
     rank = polishing._visit_ranks(cells, valid, 10)
     table = jnp.zeros(10, jnp.int32)
-    turned = jax.vmap(lambda c: polishing._turned(table, rank, 1, 2**30, 3, c, 8))(
-        jnp.arange(10))
-    np.testing.assert_array_equal(turned, [0, 0, 3, 0, 0, 0, 0, 3, 0, 0])
-    first_only = jax.vmap(lambda c: polishing._turned(table, rank, 0, 1, -1, c, 8))(
-        jnp.arange(10))
-    np.testing.assert_array_equal(first_only, [0, 0, 0, 0, 0, 7, 0, 0, 0, 0])
+
+    def moved(first, length, offset, move):
+        kind = polishing.MOVES.index(move)
+        return np.asarray(jax.vmap(lambda c: polishing._moved(
+            table, rank, first, length, offset, kind, c, 8))(jnp.arange(10)))
+
+    np.testing.assert_array_equal(moved(1, 1000, 3, "turn"), [0, 0, 3, 0, 3, 0, 0, 3, 0, 0])
+    np.testing.assert_array_equal(moved(0, 1, -1, "turn"), [0, 0, 0, 0, 0, 7, 0, 0, 0, 0])
+    # A bump turns the run and the next run of its length back; a shift leaves a stretch
+    # of that length between them.
+    np.testing.assert_array_equal(moved(0, 1, 2, "bump"), [0, 0, 6, 0, 0, 2, 0, 0, 0, 0])
+    np.testing.assert_array_equal(moved(1, 2, 1, "bump"), [0, 0, 1, 0, 7, 0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(moved(0, 1, 1, "shift"), [0, 0, 0, 0, 0, 1, 0, 7, 0, 0])
+    np.testing.assert_array_equal(moved(0, 2, 1, "shift"), [0, 0, 1, 0, 0, 1, 0, 0, 0, 0])
+
+
+def _reference_round(table, params, max_offset, moves, inherit):
+    """One round of ``polish_table``, written out in NumPy: every move's table built, every
+    table flown step by step (inheriting cells filled on first entry), the soonest kept."""
+    table = np.asarray(table)
+    order = _visited(table, params)
+    visited = np.zeros(params.n_cells, bool)
+    visited[order] = True
+    offsets = [-k for k in range(1, max_offset + 1)] + list(range(1, max_offset + 1))
+    candidates = []
+    for first in range(len(order)):
+        for length in polishing._run_lengths(params.max_steps):
+            for offset in offsets:
+                for kind in sorted(polishing.MOVES.index(move) for move in moves):
+                    moved = table.copy()
+                    back_from = 2 * length if polishing.MOVES[kind] == "shift" else length
+                    for place, cell in enumerate(order):
+                        place -= first
+                        if 0 <= place < length:
+                            moved[cell] += offset
+                        if kind and back_from <= place < back_from + length:
+                            moved[cell] -= offset
+                    candidates.append(moved % params.n_headings)
+    tables = np.stack(candidates)
+    n = tables.shape[0]
+    step = jax.jit(jax.vmap(lambda state, action: env.step(jax.random.key(0), state, action,
+                                                           params)))
+    state = env.EnvState(position=jnp.tile(jnp.asarray(params.start, jnp.float32), (n, 1)),
+                         step=jnp.zeros(n, jnp.int32), time=jnp.zeros(n, jnp.float32),
+                         target=None)
+    done, arrived = np.zeros(n, bool), np.zeros(n, bool)
+    entered = np.zeros_like(tables, bool)
+    previous = np.zeros(n, np.int64)
+    for _ in range(params.max_steps):
+        cells = np.asarray(env.cell_index(state.position, params))
+        rows = np.arange(n)
+        if inherit:
+            new = ~done & ~visited[cells] & ~entered[rows, cells]
+            tables[rows[new], cells[new]] = previous[new]
+            entered[rows[new], cells[new]] = True
+        headings = tables[rows, cells]
+        _, next_state, _, terminated, _, info = step(state, jnp.asarray(headings, jnp.int32))
+        live = ~done
+
+        def hold(new, old, live=live):
+            return jnp.where(jnp.reshape(jnp.asarray(live), (-1,) + (1,) * (new.ndim - 1)),
+                             new, old)
+
+        state = jax.tree.map(hold, next_state, state)
+        arrived |= live & np.asarray(info["arrived"])
+        done |= live & np.asarray(terminated)
+        previous = np.where(live, headings, previous)
+    times = np.where(arrived, np.asarray(state.time), np.inf)
+    flight = env.rollout(jax.random.key(0), params, lambda _, cell: jnp.asarray(table)[cell])
+    before = float(flight.arrival_time)
+    best = int(np.argmin(times))
+    if times[best] < before * (1 - polishing._RELATIVE_TOLERANCE):
+        return tables[best], float(times[best])
+    return table, before
+
+
+def test_a_path_that_does_not_arrive_is_searched_with_the_tables_own_headings():
+    # 12 degrees off, the path leaves the domain: inheriting waits until a path arrives.
+    tilted = np.full(STILL.n_cells, 2)
+    inheriting = polishing.polish_table(tilted, STILL, max_rounds=1, inherit=True)
+    plain = polishing.polish_table(tilted, STILL, max_rounds=1, inherit=False)
+    assert not np.isfinite(float(plain.time_before)) and np.isfinite(float(plain.time_after))
+    np.testing.assert_array_equal(np.asarray(inheriting.table), np.asarray(plain.table))
+    assert float(inheriting.time_after) == float(plain.time_after)
+
+
+def _wiggly_table(seed: int = 2) -> np.ndarray:
+    """Random headings everywhere but along the path, where they lie within 18 degrees of
+    the target's direction: an arriving path whose best move depends on the kinds of move
+    and on inheriting (as the NumPy reference shows for this seed)."""
+    rng = np.random.default_rng(seed)
+    table = rng.integers(0, 60, STILL.n_cells)
+    near = rng.choice([57, 58, 59, 1, 2, 3], STILL.n_cells)
+    for _ in range(6):
+        path = _visited(table)
+        table[path] = near[path]
+    return table
+
+
+@pytest.mark.parametrize("inherit, moves", [(False, polishing.MOVES), (True, polishing.MOVES),
+                                            (True, ("turn",)), (False, ("bump", "shift"))])
+def test_one_round_is_the_best_of_every_move_flown_in_numpy(inherit, moves):
+    table = _wiggly_table()
+    assert np.isfinite(float(env.rollout(jax.random.key(0), STILL,
+                                         lambda _, c: jnp.asarray(table)[c]).arrival_time))
+    expected_table, expected_time = _reference_round(table, STILL, 2, moves, inherit)
+    polished = polishing.polish_table(table, STILL, max_rounds=1, moves=moves,
+                                      inherit=inherit)
+    assert int(polished.rounds) == 1
+    assert float(polished.time_after) == expected_time
+    np.testing.assert_array_equal(np.asarray(polished.table), expected_table)
 
 
 def test_a_batch_of_tables_polishes_as_each_table_alone():
@@ -120,7 +232,7 @@ def test_polish_tries_only_headings_the_network_holds_and_its_cut_flights_miss_n
     # an arriving seed keeps only changes that arrive sooner than its own path.
     arriving = np.isfinite(np.asarray(trained.arrival_time))
     assert arriving.any()
-    uncut = polishing._polish_tables(jnp.asarray(old_table), trained.config.env, 3, 500,
+    uncut = polishing._polish_tables(jnp.asarray(old_table), trained.config.env, 2, 500,
                                      held_only=True)
     np.testing.assert_array_equal(np.asarray(uncut.table)[arriving],
                                   np.asarray(polished.table)[arriving])
@@ -169,6 +281,11 @@ def test_polish_refuses_what_one_flight_cannot_judge(trained):
         apnjax.polish(trained, max_rounds=-1)
     with pytest.raises(TypeError, match="max_offset"):
         apnjax.polish(trained, max_offset=1.5)
+    for moves in ("turn", (), ("turn", "spin"), None):
+        with pytest.raises(ValueError, match="moves"):
+            apnjax.polish(trained, moves=moves)
+    with pytest.raises(TypeError, match="inherit"):
+        apnjax.polish(trained, inherit=1)
     for change, match in ((dict(rotational_diffusion=0.1), "deterministic"),
                           (dict(n_headings=None), "finite heading set"),
                           (dict(observation=("position",)), "cell policy"),
