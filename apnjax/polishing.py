@@ -26,11 +26,11 @@ linear-I's learned path, one heading (6 degrees) nearer the optimum's saves abou
 T* a step, far below the spread of the returns it is measured in; the learned paths aim
 inside the target ball and stay there (BENCHMARKS.md, "Polishing the greedy path by exact
 flights" and the sections before it). Exact flights see such differences at once. Turns
-alone stop at a local optimum (linear-I: a median +0.37% against the +0.08% of a cell policy
-built from exact optima): a turn sends the whole rest of the path into new cells, whose
-trained headings it then flies. Bumps and shifts, with inherited headings, move the path
-sideways and keep the rest of it, and reach +0.16-0.19% (BENCHMARKS.md, "Moves that set
-the path aside").
+alone stop at a local optimum (linear-I: medians +0.36-0.43% against the +0.08% of a cell
+policy built from exact optima). Inferred: a turn sends the whole rest of the path into new
+cells, whose trained headings it then flies. Bumps and shifts, with inherited headings, move
+the path sideways and keep the rest of it, and reach +0.15-0.19% (BENCHMARKS.md, "Moves that
+set the path aside").
 
 The tables of a batch (the seeds) are searched one after another, each for its own number
 of rounds; a round's flights (thousands: every run, turn and move) are vmapped.
@@ -72,6 +72,7 @@ _RELATIVE_TOLERANCE = 1e-6
 # Steps beyond the slowest arriving greedy path that a polishing flight may take.
 _SPARE_STEPS = 16
 
+# The kinds of move a round tries (see the module); a move's kind is its index here.
 MOVES = ("turn", "bump", "shift")
 
 
@@ -146,8 +147,11 @@ def _check_settings(max_offset, max_rounds, n_headings: int, moves, inherit) -> 
         raise ValueError(f"max_offset must be below n_headings / 2 = {n_headings / 2:g}, "
                          f"got {max_offset}")
     _checks.integer_at_least("max_rounds", max_rounds, 0)
-    if isinstance(moves, str) or not isinstance(moves, (tuple, list)) or not moves:
-        raise ValueError(f"moves must be a non-empty tuple of {MOVES}, got {moves!r}")
+    if isinstance(moves, str) or not isinstance(moves, (tuple, list)):
+        raise TypeError(f"moves must be a tuple or list of names from {MOVES}, got "
+                        f"{moves!r}")
+    if not moves:
+        raise ValueError(f"moves must name at least one of {MOVES}, got {moves!r}")
     for move in moves:
         _checks.one_of("moves", move, MOVES)
     if not isinstance(inherit, (bool, np.bool_)):
@@ -188,8 +192,8 @@ def _visit_ranks(cells: Array, valid: Array, n_cells: int) -> Array:
 def _moved(table: Array, rank: Array, first, length, offset, kind, cell, n_headings: int):
     """Cell ``cell``'s heading after a move (kind: the index in ``MOVES``): the run
     [first, first + length) of visited cells (by their ``rank``) turned by ``offset``
-    headings; for a bump the next ``length`` cells turned back by ``-offset``, for a shift
-    the ``length`` cells after a stretch of ``length`` more."""
+    headings; for a bump the next ``length`` cells turned by ``-offset``, for a shift the
+    ``length`` cells after a stretch of ``length`` more."""
     place = rank[cell] - first  # an unvisited cell's lies past every run
     turned = (place >= 0) & (place < length)
     back_from = jnp.where(kind == MOVES.index("shift"), 2 * length, length)
@@ -198,10 +202,10 @@ def _moved(table: Array, rank: Array, first, length, offset, kind, cell, n_headi
     return heading % n_headings
 
 
-def _inheriting_flight(heading_of, visited: Array, params: EnvParams):
-    """The greedy flight where a cell with ``visited[cell]`` takes ``heading_of(cell)`` and
+def _inheriting_flight(cell_heading, visited: Array, params: EnvParams):
+    """The greedy flight where a cell with ``visited[cell]`` takes ``cell_heading(cell)`` and
     any other cell, on the path's first entry, the heading of the step before (which it keeps
-    on a revisit).
+    on a revisit). The start cell must be visited: the first step has no step before.
 
     Returns:
         (arrival time or inf, entered, headings, count): the first ``count`` entries of
@@ -215,10 +219,10 @@ def _inheriting_flight(heading_of, visited: Array, params: EnvParams):
         state, done, arrived, previous, entered, headings, count = carry
         cell = environment.cell_index(state.position, params)
         match = (entered == cell) & (jnp.arange(slots) < count)
-        new = ~visited[cell] & ~match.any()
-        heading = jnp.where(visited[cell], heading_of(cell),
-                            jnp.where(new, previous, headings[jnp.argmax(match)]))
-        record = ~done & new
+        unclaimed = ~visited[cell] & ~match.any()
+        heading = jnp.where(visited[cell], cell_heading(cell),
+                            jnp.where(unclaimed, previous, headings[jnp.argmax(match)]))
+        record = ~done & unclaimed
         entered = jnp.where(record, entered.at[count].set(cell), entered)
         headings = jnp.where(record, headings.at[count].set(heading), headings)
         _, next_state, _, terminated, _, info = environment.step(
@@ -226,7 +230,7 @@ def _inheriting_flight(heading_of, visited: Array, params: EnvParams):
         live = ~done
         state = jax.tree.map(lambda new, old: jnp.where(live, new, old), next_state, state)
         arrived = arrived | (live & info["arrived"])
-        done = done | (live & terminated) | (state.step >= slots)
+        done = done | (live & terminated)
         return (state, done, arrived, jnp.where(live, heading, previous), entered, headings,
                 count + record), None
 
@@ -243,14 +247,15 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
     n_headings, n_cells = params.n_headings, params.n_cells
     offsets = jnp.concatenate([-jnp.arange(1, max_offset + 1), jnp.arange(1, max_offset + 1)])
     # In a network's table a heading that no cell holds has no row to take (see ``polish``).
-    # Inherited headings need no check: each is one a moved or kept visited cell holds.
+    # Inherited headings need no check: each is one a moved or kept visited cell holds (the
+    # start cell is always visited, so no path inherits the flight's initial 0).
     held = jnp.zeros(n_headings, bool).at[table].set(True) | (not held_only)
 
-    def fly(heading_of, visited):
+    def fly(cell_heading, visited):
         if inherit:
-            return _inheriting_flight(heading_of, visited, params)
+            return _inheriting_flight(cell_heading, visited, params)
         trajectory = environment.rollout(jax.random.key(0), params,
-                                         lambda _, cell: heading_of(cell))
+                                         lambda _, cell: cell_heading(cell))
         none = jnp.zeros(params.max_steps, jnp.int32)
         return trajectory.arrival_time, none, none, jnp.int32(0)
 
@@ -290,10 +295,14 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
 
     def body(carry):
         table, time, trajectory, rounds, _ = carry
-        changed, new_time = best_change(table, time, trajectory)
+        changed, _ = best_change(table, time, trajectory)
+        # Judged by the changed table's own flight, so that a kept change is never slower
+        # even where the candidates' batched flights differ from it in the last place.
+        new_time, new_trajectory = _flight_time(changed, params)
         better = new_time < time * (1.0 - _RELATIVE_TOLERANCE)
         table = jnp.where(better, changed, table)
-        time, trajectory = _flight_time(table, params)
+        time, trajectory = jax.tree.map(lambda new, old: jnp.where(better, new, old),
+                                        (new_time, new_trajectory), (time, trajectory))
         return table, time, trajectory, rounds + better, better
 
     def more(carry):
@@ -309,19 +318,19 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
 @functools.partial(jax.jit, static_argnames=("max_offset", "max_rounds", "held_only", "kinds",
                                              "inherit"))
 def _polish_tables(tables: Array, params: EnvParams, max_offset: int, max_rounds: int,
-                   held_only: bool = False, kinds: tuple = (0, 1, 2), inherit: bool = True):
+                   held_only: bool, kinds: tuple, inherit: bool):
     one = functools.partial(_polish_one, params=params, max_offset=max_offset,
                             max_rounds=max_rounds, held_only=held_only, kinds=kinds,
                             inherit=inherit)
     flat = tables.reshape(-1, tables.shape[-1])
     # One table after another: each stops after its own rounds, where under vmap every
-    # table would run as many rounds as the slowest (3x the time on linear-I); a round's
-    # thousands of flights are batch enough. The reported times are flown again batched,
-    # as evaluations fly them, so that they agree to the bit (XLA's batched and unbatched
-    # transcendental functions can differ in the last place).
+    # table would run as many rounds as the slowest (2.8x the time on linear-I, measured
+    # with turns and bumps); a round's thousands of flights are batch enough. The reported
+    # times are flown again batched, as evaluations fly them, so that they agree to the bit
+    # (XLA's batched and unbatched flights of a table can differ in the last place).
     out = jax.lax.map(one, flat)
-    flown = jax.vmap(lambda table: _flight_time(table, params)[0])
-    out = out._replace(time_before=flown(flat), time_after=flown(out.table))
+    batched_arrival = jax.vmap(lambda table: _flight_time(table, params)[0])
+    out = out._replace(time_before=batched_arrival(flat), time_after=batched_arrival(out.table))
     return jax.tree.map(lambda a: a.reshape(tables.shape[:-1] + a.shape[1:]), out)
 
 
@@ -378,7 +387,7 @@ def polish_table(table, params: EnvParams, max_offset: int = 2, max_rounds: int 
         _checks.integer_at_least("max_steps", max_steps, 1)
         params = dataclasses.replace(params, max_steps=min(params.max_steps, max_steps))
     return _polish_tables(jnp.asarray(table, jnp.int32), params, max_offset, max_rounds,
-                          kinds=kinds, inherit=bool(inherit))
+                          held_only=False, kinds=kinds, inherit=bool(inherit))
 
 
 def greedy_table(actor, variables, params: EnvParams, rule: str = "mode") -> Array:

@@ -1,6 +1,7 @@
 """apnjax.polish: coordinate descent on a greedy cell table by exact flights."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -38,15 +39,51 @@ def _visited(table, params=STILL):
 
 def test_a_round_changes_only_cells_the_path_visits():
     # 12 degrees off: the path leaves the domain; turning every cell at once would fly the
-    # straight line, but a round may turn only the cells this path visits (and, inheriting,
-    # set the cells its new path enters to the heading it flies on with).
+    # straight line, but a round may turn only the cells this path visits.
     tilted = np.full(STILL.n_cells, 2)
-    for inherit in (False, True):
-        polished = polishing.polish_table(tilted, STILL, max_rounds=1, inherit=inherit)
-        changed = np.flatnonzero(np.asarray(polished.table) != tilted)
-        assert int(polished.rounds) == 1 and changed.size > 0
-        allowed = set(_visited(tilted)) | (set(_visited(polished.table)) if inherit else set())
-        assert set(changed) <= allowed
+    polished = polishing.polish_table(tilted, STILL, max_rounds=1, inherit=False)
+    changed = np.flatnonzero(np.asarray(polished.table) != tilted)
+    assert int(polished.rounds) == 1 and changed.size > 0
+    assert set(changed) <= set(_visited(tilted))
+
+
+def test_inheriting_a_round_also_sets_only_the_cells_the_new_path_enters():
+    table = _wiggly_table()  # it arrives, so the round inherits
+    polished = polishing.polish_table(table, STILL, max_rounds=1, inherit=True)
+    changed = set(np.flatnonzero(np.asarray(polished.table) != table))
+    assert int(polished.rounds) == 1
+    old, new = set(_visited(table)), set(_visited(polished.table))
+    assert changed <= old | new and changed & (new - old)
+
+
+def test_an_inheriting_flight_keeps_a_cells_heading_when_the_path_comes_back():
+    # East from the start cell (10) into cell 14, which inherits east; cell 18 sends the
+    # path north-west, back into 14, which must send it east again (its inherited heading,
+    # not the north-west it came in with): the path climbs the 14/18 border to the target.
+    params = dataclasses.replace(STILL, target=(1.0, 0.35), target_radius=0.15)
+    table = np.zeros(params.n_cells, np.int32)
+    table[18] = 20
+    visited = np.isin(np.arange(params.n_cells), [10, 18])
+    time, entered, headings, count = polishing._inheriting_flight(
+        lambda cell: jnp.asarray(table)[cell], jnp.asarray(visited), params)
+    np.testing.assert_array_equal(np.asarray(entered)[:int(count)], [14])
+    np.testing.assert_array_equal(np.asarray(headings)[:int(count)], [0])
+    filled = np.where(np.arange(params.n_cells) == 14, 0, table)
+    flight = env.rollout(jax.random.key(0), params, lambda _, cell: jnp.asarray(filled)[cell])
+    cells = np.asarray(env.cell_index(flight.positions[:-1], params))[np.asarray(flight.live)]
+    assert list(cells).count(14) > list(cells).index(18) - list(cells).index(14)  # came back
+    assert bool(flight.arrived) and float(time) == float(flight.time)
+
+
+@pytest.mark.parametrize("table", [np.full(STILL.n_cells, 1), np.full(STILL.n_cells, 2),
+                                   np.full(STILL.n_cells, 30)],
+                         ids=["arrives", "leaves", "times-out"])
+def test_an_inheriting_flight_over_visited_cells_only_is_the_tables_flight(table):
+    everywhere = jnp.ones(STILL.n_cells, bool)
+    time, _, _, count = polishing._inheriting_flight(lambda cell: jnp.asarray(table)[cell],
+                                                     everywhere, STILL)
+    flight = env.rollout(jax.random.key(0), STILL, lambda _, cell: jnp.asarray(table)[cell])
+    assert int(count) == 0 and float(time) == float(flight.arrival_time)
 
 
 def test_a_move_changes_only_visited_cells_however_long_its_run_is():
@@ -77,9 +114,12 @@ def _reference_round(table, params, max_offset, moves, inherit):
     visited = np.zeros(params.n_cells, bool)
     visited[order] = True
     offsets = [-k for k in range(1, max_offset + 1)] + list(range(1, max_offset + 1))
-    candidates = []
+    lengths = [1]
+    while lengths[-1] < params.max_steps:
+        lengths.append(2 * lengths[-1])
+    candidates, kinds = [], []
     for first in range(len(order)):
-        for length in polishing._run_lengths(params.max_steps):
+        for length in lengths:
             for offset in offsets:
                 for kind in sorted(polishing.MOVES.index(move) for move in moves):
                     moved = table.copy()
@@ -91,6 +131,7 @@ def _reference_round(table, params, max_offset, moves, inherit):
                         if kind and back_from <= place < back_from + length:
                             moved[cell] -= offset
                     candidates.append(moved % params.n_headings)
+                    kinds.append(polishing.MOVES[kind])
     tables = np.stack(candidates)
     n = tables.shape[0]
     step = jax.jit(jax.vmap(lambda state, action: env.step(jax.random.key(0), state, action,
@@ -125,8 +166,8 @@ def _reference_round(table, params, max_offset, moves, inherit):
     before = float(flight.arrival_time)
     best = int(np.argmin(times))
     if times[best] < before * (1 - polishing._RELATIVE_TOLERANCE):
-        return tables[best], float(times[best])
-    return table, before
+        return tables[best], float(times[best]), kinds[best]
+    return table, before, None
 
 
 def test_a_path_that_does_not_arrive_is_searched_with_the_tables_own_headings():
@@ -152,18 +193,37 @@ def _wiggly_table(seed: int = 2) -> np.ndarray:
     return table
 
 
-@pytest.mark.parametrize("inherit, moves", [(False, polishing.MOVES), (True, polishing.MOVES),
-                                            (True, ("turn",)), (False, ("bump", "shift"))])
+@functools.cache
+def _wiggly_round(inherit, moves):
+    """The NumPy reference's round on the wiggly table (computed once a case)."""
+    return _reference_round(_wiggly_table(), STILL, 2, moves, inherit)
+
+
+ROUND_CASES = [(False, polishing.MOVES), (True, polishing.MOVES), (True, ("turn",)),
+               (False, ("turn",)), (False, ("bump", "shift"))]
+
+
+@pytest.mark.parametrize("inherit, moves", ROUND_CASES)
 def test_one_round_is_the_best_of_every_move_flown_in_numpy(inherit, moves):
     table = _wiggly_table()
     assert np.isfinite(float(env.rollout(jax.random.key(0), STILL,
                                          lambda _, c: jnp.asarray(table)[c]).arrival_time))
-    expected_table, expected_time = _reference_round(table, STILL, 2, moves, inherit)
+    expected_table, expected_time, _ = _wiggly_round(inherit, moves)
     polished = polishing.polish_table(table, STILL, max_rounds=1, moves=moves,
                                       inherit=inherit)
     assert int(polished.rounds) == 1
-    assert float(polished.time_after) == expected_time
+    assert float(polished.time_after) == pytest.approx(expected_time, rel=1e-6)
     np.testing.assert_array_equal(np.asarray(polished.table), expected_table)
+
+
+def test_the_wiggly_tables_best_move_depends_on_the_moves_and_on_inheriting():
+    # What makes the round test above able to fail for a wrong bump, shift or inheritance.
+    rounds = {case: _wiggly_round(*case) for case in ROUND_CASES}
+    assert rounds[(False, polishing.MOVES)][2] in ("bump", "shift")
+    assert rounds[(True, polishing.MOVES)][2] in ("bump", "shift")
+    inheriting, plain = rounds[(True, polishing.MOVES)][0], rounds[(False, polishing.MOVES)][0]
+    assert np.any(inheriting != plain)
+    assert np.any(inheriting != rounds[(True, ("turn",))][0])
 
 
 def test_a_batch_of_tables_polishes_as_each_table_alone():
@@ -233,7 +293,7 @@ def test_polish_tries_only_headings_the_network_holds_and_its_cut_flights_miss_n
     arriving = np.isfinite(np.asarray(trained.arrival_time))
     assert arriving.any()
     uncut = polishing._polish_tables(jnp.asarray(old_table), trained.config.env, 2, 500,
-                                     held_only=True)
+                                     held_only=True, kinds=(0, 1, 2), inherit=True)
     np.testing.assert_array_equal(np.asarray(uncut.table)[arriving],
                                   np.asarray(polished.table)[arriving])
     np.testing.assert_array_equal(np.asarray(uncut.time_after)[arriving],
@@ -281,8 +341,11 @@ def test_polish_refuses_what_one_flight_cannot_judge(trained):
         apnjax.polish(trained, max_rounds=-1)
     with pytest.raises(TypeError, match="max_offset"):
         apnjax.polish(trained, max_offset=1.5)
-    for moves in ("turn", (), ("turn", "spin"), None):
+    for moves in ((), ("turn", "spin")):
         with pytest.raises(ValueError, match="moves"):
+            apnjax.polish(trained, moves=moves)
+    for moves in ("turn", None):
+        with pytest.raises(TypeError, match="moves"):
             apnjax.polish(trained, moves=moves)
     with pytest.raises(TypeError, match="inherit"):
         apnjax.polish(trained, inherit=1)
