@@ -260,6 +260,7 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
         return trajectory.arrival_time, none, none, jnp.int32(0)
 
     def best_change(table, time, trajectory):
+        """The table after the move whose flight arrives soonest (inherited cells filled)."""
         cells, valid = _visited_cells(trajectory, params)
         steps = cells.shape[0]  # the episode limit: visited cells padded to it
         rank = _visit_ranks(cells, valid, n_cells)
@@ -289,13 +290,12 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
         changed = jax.vmap(lambda cell: moved(first[best], length[best], offset[best],
                                               kind[best], cell))(jnp.arange(n_cells))
         _, entered, headings, count = fly(lambda cell: changed[cell], visited)
-        changed = changed.at[jnp.where(jnp.arange(entered.shape[0]) < count, entered,
-                                       n_cells)].set(headings, mode="drop")
-        return changed, times[best]
+        return changed.at[jnp.where(jnp.arange(entered.shape[0]) < count, entered,
+                                    n_cells)].set(headings, mode="drop")
 
     def body(carry):
         table, time, trajectory, rounds, _ = carry
-        changed, _ = best_change(table, time, trajectory)
+        changed = best_change(table, time, trajectory)
         # Judged by the changed table's own flight, so that a kept change is never slower
         # even where the candidates' batched flights differ from it in the last place.
         new_time, new_trajectory = _flight_time(changed, params)
