@@ -210,6 +210,9 @@ def _inheriting_flight(cell_heading, visited: Array, params: EnvParams):
     Returns:
         (arrival time or inf, entered, headings, count): the first ``count`` entries of
         ``entered`` are the cells that inherited, ``headings`` what they took.
+
+    Its own scan, not ``environment.rollout``: a rollout's policy sees only the cell, and
+    inheriting needs a memory carried from step to step (the claimed cells).
     """
     slots = params.max_steps
     state = environment.EnvState(position=jnp.asarray(params.start, jnp.float32),
@@ -251,13 +254,11 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
     # start cell is always visited, so no path inherits the flight's initial 0).
     held = jnp.zeros(n_headings, bool).at[table].set(True) | (not held_only)
 
-    def fly(cell_heading, visited):
+    def arrival(cell_heading, visited):
         if inherit:
-            return _inheriting_flight(cell_heading, visited, params)
-        trajectory = environment.rollout(jax.random.key(0), params,
-                                         lambda _, cell: cell_heading(cell))
-        none = jnp.zeros(params.max_steps, jnp.int32)
-        return trajectory.arrival_time, none, none, jnp.int32(0)
+            return _inheriting_flight(cell_heading, visited, params)[0]
+        return environment.rollout(jax.random.key(0), params,
+                                   lambda _, cell: cell_heading(cell)).arrival_time
 
     def best_change(table, time, trajectory):
         """The table after the move whose flight arrives soonest (inherited cells filled)."""
@@ -276,7 +277,7 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
             return _moved(table, rank, first, length, offset, kind, cell, n_headings)
 
         def time_of(first, length, offset, kind):
-            return fly(lambda cell: moved(first, length, offset, kind, cell), visited)[0]
+            return arrival(lambda cell: moved(first, length, offset, kind, cell), visited)
 
         def all_held(first, length, offset, kind):
             return jnp.all(held[moved(first, length, offset, kind, cells)])
@@ -289,7 +290,10 @@ def _polish_one(table: Array, params: EnvParams, max_offset: int, max_rounds: in
         best = jnp.argmin(times)
         changed = jax.vmap(lambda cell: moved(first[best], length[best], offset[best],
                                               kind[best], cell))(jnp.arange(n_cells))
-        _, entered, headings, count = fly(lambda cell: changed[cell], visited)
+        if not inherit:
+            return changed
+        _, entered, headings, count = _inheriting_flight(lambda cell: changed[cell], visited,
+                                                         params)
         return changed.at[jnp.where(jnp.arange(entered.shape[0]) < count, entered,
                                     n_cells)].set(headings, mode="drop")
 
