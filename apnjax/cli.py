@@ -54,7 +54,7 @@ def _resumed_run(args: argparse.Namespace) -> dict:
                          f"--checkpoint` (no readable {_RUN_FILE}: {error})") from error
     given = {"preset": args.preset, "recipe": args.recipe, "updates": args.updates,
              "seeds": args.seeds, "key": args.key,
-             "paper_reward": args.paper_reward or None}
+             "paper_reward": args.paper_reward or None, "polish": args.polish or None}
     for name, value in given.items():
         if value is not None and value != run.get(name):
             raise ValueError(f"{args.resume} holds a run with {name} = {run.get(name)!r}, "
@@ -141,7 +141,7 @@ def _train(args: argparse.Namespace) -> int:
                "recipe": args.recipe or "fast", "field": own,
                "updates": args.updates, "seeds": 4 if args.seeds is None else args.seeds,
                "key": 0 if args.key is None else args.key,
-               "paper_reward": args.paper_reward}
+               "paper_reward": args.paper_reward, "polish": args.polish}
     changes = {}
     if run["updates"] is not None:  # learning curves every few updates, dividing the total
         changes = {"n_updates": run["updates"], "curve_every": math.gcd(run["updates"], 20)}
@@ -161,8 +161,14 @@ def _train(args: argparse.Namespace) -> int:
     except (TypeError, RuntimeError):  # no closed-form optimum here: see `apnjax optimal`
         reference = None
     reward = "paper reward (whole steps)" if run["paper_reward"] else "reward per time used"
+    polished = ""
+    if run.get("polish"):
+        from apnjax.polishing import check_polishable, polish_policies
+
+        check_polishable(cfg.env)  # before anything compiles
+        polished = ", then polished by exact flights (a local search)"
     print(f"{name}, {run['recipe']} recipe ({cfg.algorithm.name}), {run['seeds']} seeds, "
-          f"{cfg.n_updates} updates, {reward}")
+          f"{cfg.n_updates} updates, {reward}{polished}")
     on_curve = None
     if args.tensorboard:
         from apnjax.curve_log import tensorboard
@@ -190,6 +196,8 @@ def _train(args: argparse.Namespace) -> int:
                        on_curve=on_curve)
     if on_curve is not None:
         on_curve.close()
+    if run.get("polish"):
+        result = polish_policies(result)
     print(format_summary(summarize(result, reference)))
     if not env.stochastic:  # one noisy flight would choose a lucky policy
         print(format_kept(summarize(result, reference, policy="best")))
@@ -285,6 +293,9 @@ def _parser() -> argparse.ArgumentParser:
     learn.add_argument("--key", type=int, default=None, help="random seed (default: 0)")
     learn.add_argument("--paper-reward", action="store_true",
                        help="charge every step in full (the paper) instead of the time used")
+    learn.add_argument("--polish", action="store_true",
+                       help="polish the final and kept greedy paths by exact flights after "
+                            "training (apnjax.polish: a local search, not learning)")
     learn.add_argument("--out", default=None,
                        help="runs directory: the result goes to OUT/PRESET/result.apnjax")
     learn.add_argument("--checkpoint", default=None, metavar="DIR",

@@ -487,5 +487,25 @@ def polish(result, policy: str = "final", max_offset: int = 2, max_rounds: int =
                     changed=(polished.table != trained).sum(axis=-1))
 
 
+def polish_policies(result):
+    """Polishes both policies of a run with ``polish`` at its defaults.
+
+    The one call after training for a polished run:
+    ``polish_policies(apnjax.train(config.fast(env), seeds=20))``.
+
+    Args:
+        result: a ``TrainResult``, as for ``polish``.
+
+    Returns:
+        The ``TrainResult`` with its final policy (``params``, ``greedy``) and its kept one
+        (``best_params`` and its time) polished.
+
+    Raises:
+        TypeError, ValueError: as ``polish``, and ``ValueError`` for a result saved before
+            training kept its best policy.
+    """
+    return polish(polish(result, policy="final").result, policy="best").result
+
+
 __all__ = ["MOVES", "Polished", "TablePolish", "check_polishable", "greedy_table", "polish",
-           "polish_table"]
+           "polish_policies", "polish_table"]

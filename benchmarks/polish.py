@@ -6,13 +6,15 @@ from the start of the process's training, compilation included.
     python benchmarks/polish.py --updates 1600 --json out.json
     python benchmarks/polish.py --preset shear-II --reward paper
     python benchmarks/polish.py --moves turn --max-offset 3 --no-inherit   # session 38's
+    python benchmarks/polish.py --one-call     # polishing.polish_policies(train(cfg)), timed
 
 The recipe is ``time_to_optimum.RECIPE`` (PPO, Monte-Carlo advantages, the learning rate
 decaying to 5% over the run) with ``n_updates`` replaced, on the preset's environment with the
 reward per time (``--reward time``: ``charge_partial_step=True``) or the paper's whole steps.
 Both the final and the kept (``best``) policies are polished; their greedy paths are flown
 again at 16x the substeps against the exact ball optimum. One length a process, so that each
-row pays its own compilation.
+row pays its own compilation. ``--one-call`` times ``polishing.polish_policies(train(cfg))``
+instead (both policies at the polish's defaults, as ``apnjax train --polish`` runs them).
 """
 
 from __future__ import annotations
@@ -64,8 +66,15 @@ def main() -> None:
                         choices=apnjax.polishing.MOVES)
     parser.add_argument("--no-inherit", action="store_true",
                         help="new cells keep the trained headings")
+    parser.add_argument("--one-call", action="store_true",
+                        help="time polishing.polish_policies(train(cfg)): both policies, the "
+                        "polish's defaults")
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args()
+    if args.one_call and (args.max_offset != 2 or args.no_inherit
+                          or tuple(args.moves) != apnjax.polishing.MOVES):
+        parser.error("--one-call polishes at the polish's defaults: drop --max-offset, "
+                     "--moves and --no-inherit")
 
     env = dataclasses.replace(preset(args.preset).env,
                               charge_partial_step=args.reward == "time")
@@ -77,6 +86,9 @@ def main() -> None:
           f"{args.updates} updates of config.fast(env, **{RECIPE} | n_updates); T* = "
           f"{reference.time:.6f}")
 
+    if args.one_call:
+        _one_call(cfg, args, reference)
+        return
     started = time.perf_counter()
     result = apnjax.train(cfg, seeds=args.seeds, key=args.key, progress=False)
     jax.block_until_ready(result.greedy.time)
@@ -103,8 +115,32 @@ def main() -> None:
         figures[policy] = dict(trained=before, polished=after, polish_seconds=seconds,
                                rounds=np.asarray(polished.rounds).tolist(),
                                changed=np.asarray(polished.changed).tolist())
-    if args.json:
-        with open(args.json, "w") as handle:
+    _write(figures, args.json)
+
+
+def _one_call(cfg, args, reference) -> None:
+    started = time.perf_counter()
+    result = apnjax.polishing.polish_policies(
+        apnjax.train(cfg, seeds=args.seeds, key=args.key, progress=False))
+    jax.block_until_ready(result)
+    seconds = time.perf_counter() - started
+    figures = dict(preset=args.preset, reward=args.reward, seeds=args.seeds, key=args.key,
+                   updates=args.updates, recipe=RECIPE, one_call=True,
+                   reference_time=float(reference.time), seconds=seconds,
+                   train_seconds=float(result.wall_seconds[-1]), jax=jax.__version__,
+                   cpu_count=os.cpu_count())
+    print(f"polish_policies(train(...)): {seconds:.1f} s from the call (compilation "
+          f"included), of which training {result.wall_seconds[-1]:.1f} s")
+    for policy in ("final", "best"):
+        figures[policy] = dict(polished=_gaps(apnjax.evaluate(result, reference=reference,
+                                                              policy=policy)))
+        print(_line(f"{policy} policies, polished", figures[policy]["polished"]))
+    _write(figures, args.json)
+
+
+def _write(figures: dict, path) -> None:
+    if path:
+        with open(path, "w") as handle:
             json.dump(figures, handle, indent=2)
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from apnjax import cli, optimal, preset
+from apnjax import cli, load, optimal, polishing, preset
 
 
 def test_demo_prints_where_and_when_it_ends(capsys):
@@ -25,6 +25,19 @@ def test_default_command_trains_and_saves(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "preset linear-I, fast recipe (PPO), 1 seeds, 2 updates" in out
     assert (tmp_path / "linear-I" / "result.apnjax").is_file()
+
+
+def test_polish_polishes_the_result_it_saves(tmp_path, capsys, monkeypatch):
+    # polish_policies itself is tested in test_polishing; here: the CLI saves its output.
+    def mark(result):
+        return result._replace(wall_seconds=result.wall_seconds + 1000.0)
+
+    monkeypatch.setattr(polishing, "polish_policies", mark)
+    assert cli.main(["--updates", "2", "--seeds", "1", "--quiet", "--out", str(tmp_path),
+                     "--polish"]) == 0
+    assert ("preset linear-I, fast recipe (PPO), 1 seeds, 2 updates, reward per time used, "
+            "then polished by exact flights") in capsys.readouterr().out
+    assert load(tmp_path / "linear-I" / "result.apnjax").wall_seconds[-1] > 1000.0
 
 
 def test_errors_are_messages_not_tracebacks(tmp_path, capsys):

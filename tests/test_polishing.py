@@ -320,6 +320,22 @@ def test_polishing_the_kept_policy_replaces_it_and_its_time(trained):
     assert np.any(np.asarray(polished.changed) > 0)
 
 
+def test_polish_policies_polishes_the_final_and_the_kept_policy(trained):
+    both = polishing.polish_policies(trained)
+    final = apnjax.polish(trained, policy="final")
+    kept = apnjax.polish(final.result, policy="best")
+    assert np.all(np.asarray(both.arrival_time) < np.asarray(trained.arrival_time))
+    kept_before, kept_after = (np.asarray(r.state.best.time) for r in (trained, both))
+    arrived = np.isfinite(kept_before)  # a kept policy that never arrived may stay so
+    assert arrived.any() and np.all(kept_after[arrived] < kept_before[arrived])
+    for policy in apnjax.training.POLICIES:
+        assert jax.tree.all(jax.tree.map(lambda x, y: bool(jnp.all(x == y)),
+                                         both.policy_params(policy),
+                                         kept.result.policy_params(policy)))
+    np.testing.assert_array_equal(_table(trained, both.params), final.table)
+    np.testing.assert_array_equal(_table(trained, both.best_params), kept.table)
+
+
 def test_the_paper_recipes_policy_is_polished_the_same_way():
     result = apnjax.train(_paper(), seeds=2, progress=False)
     polished = apnjax.polish(result)
