@@ -1,6 +1,8 @@
 """Test-session set-up shared by every test file."""
 import os
 
+import crash_rerun
+
 # The tests' programs are tiny and most of the suite's time is XLA compiling them (1,087 of
 # 1,753 test-seconds on the 2-core CPU, measured with jax.monitoring, 2026-12-17). Two code-
 # generation flags cut it; they change how XLA makes the machine code, not the program:
@@ -25,3 +27,7 @@ os.environ["XLA_FLAGS"] = " ".join(
 # (compilation_cache.put_executable_and_time) in test_optimal_certified.py's
 # test_rough_potential_flown_path_arrives, in two of three clean-clone CI runs of 2026-12-25
 # while other jobs shared the CPU.
+
+
+def pytest_configure(config):
+    crash_rerun.register(config)  # a crashed xdist worker's test runs once more: see there
