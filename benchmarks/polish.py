@@ -71,8 +71,9 @@ def main() -> None:
                         "polish's defaults")
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args()
-    if args.one_call and (args.max_offset != 2 or args.no_inherit
-                          or tuple(args.moves) != apnjax.polishing.MOVES):
+    searched = ("max_offset", "moves", "no_inherit")
+    if args.one_call and any(getattr(args, name) != parser.get_default(name)
+                             for name in searched):
         parser.error("--one-call polishes at the polish's defaults: drop --max-offset, "
                      "--moves and --no-inherit")
 
@@ -86,18 +87,18 @@ def main() -> None:
           f"{args.updates} updates of config.fast(env, **{RECIPE} | n_updates); T* = "
           f"{reference.time:.6f}")
 
+    figures = dict(preset=args.preset, reward=args.reward, seeds=args.seeds, key=args.key,
+                   updates=args.updates, recipe=RECIPE, reference_time=float(reference.time),
+                   jax=jax.__version__, cpu_count=os.cpu_count())
     if args.one_call:
-        _one_call(cfg, args, reference)
+        _one_call(cfg, args, reference, figures)
         return
     started = time.perf_counter()
     result = apnjax.train(cfg, seeds=args.seeds, key=args.key, progress=False)
     jax.block_until_ready(result.greedy.time)
     trained = time.perf_counter() - started
-    figures = dict(preset=args.preset, reward=args.reward, seeds=args.seeds, key=args.key,
-                   updates=args.updates, recipe=RECIPE, max_offset=args.max_offset,
-                   moves=args.moves, inherit=not args.no_inherit,
-                   reference_time=float(reference.time), train_seconds=trained,
-                   jax=jax.__version__, cpu_count=os.cpu_count())
+    figures.update(max_offset=args.max_offset, moves=args.moves, inherit=not args.no_inherit,
+                   train_seconds=trained)
     print(f"trained in {trained:.1f} s (compilation included)")
     for policy in ("final", "best"):
         before = _gaps(apnjax.evaluate(result, reference=reference, policy=policy))
@@ -118,17 +119,14 @@ def main() -> None:
     _write(figures, args.json)
 
 
-def _one_call(cfg, args, reference) -> None:
+def _one_call(cfg, args, reference, figures: dict) -> None:
     started = time.perf_counter()
     result = apnjax.polishing.polish_policies(
         apnjax.train(cfg, seeds=args.seeds, key=args.key, progress=False))
     jax.block_until_ready(result)
     seconds = time.perf_counter() - started
-    figures = dict(preset=args.preset, reward=args.reward, seeds=args.seeds, key=args.key,
-                   updates=args.updates, recipe=RECIPE, one_call=True,
-                   reference_time=float(reference.time), seconds=seconds,
-                   train_seconds=float(result.wall_seconds[-1]), jax=jax.__version__,
-                   cpu_count=os.cpu_count())
+    figures.update(one_call=True, seconds=seconds,
+                   train_seconds=float(result.wall_seconds[-1]))
     print(f"polish_policies(train(...)): {seconds:.1f} s from the call (compilation "
           f"included), of which training {result.wall_seconds[-1]:.1f} s")
     for policy in ("final", "best"):

@@ -1,13 +1,12 @@
 """A pytest plugin for xdist runs: a test whose worker process crashes runs once more.
 
-Why: in three of the clean-clone CI runs of 2026-12-25 (five started: one was green, one
-was not followed to its end) an xdist worker died of a segmentation fault inside XLA, twice
-in JAX's compilation-cache write and once in ``backend_compile_and_load``, in tests
-(test_optimal_certified.py, test_optimal_exact.py) that passed in the other runs. The cause
-is not known. A
-crash takes no assertion with it, so the test is scheduled once more on a fresh worker
-and reported as "rerun"; a second crash of the same test fails it as before. A test that
-fails by its own assertions is never rerun.
+Why: in four clean-clone CI runs of 2026-12-25 an xdist worker died inside XLA (a
+segmentation fault or an abort): twice in JAX's compilation-cache write in
+test_optimal_certified.py, and twice, in two runs in a row, in ``backend_compile_and_load``
+in test_optimal_exact.py; each test passed in the other runs, and the last one passes alone.
+The cause is not known. A crash takes no assertion with it, so the test is scheduled once
+more on a fresh worker and reported as "rerun"; a second crash of the same test fails it as
+before. A test that fails by its own assertions is never rerun.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train import _fast, _paper
+from test_train import _fast, _leaves_equal, _paper
 
 import apnjax
 from apnjax import env, fields, polishing
@@ -329,9 +329,7 @@ def test_polish_policies_polishes_the_final_and_the_kept_policy(trained):
     arrived = np.isfinite(kept_before)  # a kept policy that never arrived may stay so
     assert arrived.any() and np.all(kept_after[arrived] < kept_before[arrived])
     for policy in apnjax.training.POLICIES:
-        assert jax.tree.all(jax.tree.map(lambda x, y: bool(jnp.all(x == y)),
-                                         both.policy_params(policy),
-                                         kept.result.policy_params(policy)))
+        _leaves_equal(both.policy_params(policy), kept.result.policy_params(policy))
     np.testing.assert_array_equal(_table(trained, both.params), final.table)
     np.testing.assert_array_equal(_table(trained, both.best_params), kept.table)
 
