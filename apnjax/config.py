@@ -24,7 +24,10 @@ presets).
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from typing import Any
+
+import numpy as np
 
 from apnjax import _checks, dynamics
 from apnjax._pytree import pytree_dataclass, static
@@ -69,6 +72,15 @@ class TrainConfig:
             (``optimiser.optimise_seed_after_seed``; cell tables optimised by rows only);
             ``"auto"`` (default), the loop where it applies on a single device. The same
             steps either way, up to rounding.
+        seeds_at_once: how many seeds ``train`` and ``resume`` run together (vmapped) on a
+            single device; more seeds run in groups of about this many, one group after the
+            other through each chunk of ``curve_every`` updates, so that a group's visited
+            table rows stay in the processor's cache. ``"auto"`` (default): groups of
+            ``training.SEEDS_AT_ONCE`` where the optimiser's ``"auto"`` would run seed after
+            seed (cell tables with rows of 1,024 floats or more, the paper's networks),
+            otherwise all seeds at once; an integer >= 1 sets the size. The same steps either
+            way, up to rounding. A sweep, and seeds spread over several devices, run all
+            seeds at once.
     """
 
     env: EnvParams
@@ -77,6 +89,7 @@ class TrainConfig:
     curve_every: int = static(default=100)
     greedy: str = static(default="mode")
     seed_optimiser: str = static(default="auto")
+    seeds_at_once: int | str = static(default="auto")
 
     def __post_init__(self):
         if not isinstance(self.env, EnvParams):
@@ -89,6 +102,12 @@ class TrainConfig:
             _checks.integer_at_least(name, getattr(self, name), 1)
         _checks.one_of("greedy", self.greedy, GREEDY_RULES)
         _checks.one_of("seed_optimiser", self.seed_optimiser, SEED_OPTIMISERS)
+        if self.seeds_at_once != "auto" and (
+                isinstance(self.seeds_at_once, bool)
+                or not isinstance(self.seeds_at_once, (numbers.Integral, np.integer))
+                or self.seeds_at_once < 1):
+            raise ValueError(f"seeds_at_once must be 'auto' or an integer >= 1, got "
+                             f"{self.seeds_at_once!r}")
         if per_sample(self.env):
             what = ("continuous headings (env.n_headings=None)" if self.env.sees_cell else
                     f"env.observation={self.env.observation!r} (a sense vector)")

@@ -25,7 +25,10 @@ chunks of distinct cells) run for the longest seed, with the others idle, so no 
 masking the whole parameter table at every iteration. Where the tables' rows are wide,
 ``train`` runs the optimiser seed after seed instead (``TrainConfig.seed_optimiser``), each
 seed over its own chunks only and through all its epochs before the next seed: the rollouts
-stay vmapped.
+stay vmapped. There ``train`` also runs many seeds in groups (``TrainConfig.seeds_at_once``),
+each group vmapped through a whole chunk before the next begins, so that a group's visited rows
+stay in the processor's cache; the groups' states are separate arrays, joined along the seed
+axis only for a checkpoint and for the result.
 """
 
 from __future__ import annotations
@@ -347,17 +350,69 @@ def _init_seeds(keys: Array, cfg: TrainConfig, mesh) -> RunnerState:
 _LOOP_WIDTH = 1024
 
 
-def _seed_after_seed(runner: RunnerState, cfg: TrainConfig, mesh) -> bool:
-    """Whether the optimiser runs seed after seed (``optimiser.optimise_seed_after_seed``):
-    ``cfg.seed_optimiser``, where ``"auto"`` takes the loop on one device for cell tables
-    optimised by rows with a row of at least ``_LOOP_WIDTH`` floats."""
-    if cfg.seed_optimiser != "auto":
-        return cfg.seed_optimiser == "loop"
+def _wide_rows(runner: RunnerState, cfg: TrainConfig, mesh) -> bool:
+    """On one device, both networks' cell tables optimised by rows, a row of at least
+    ``_LOOP_WIDTH`` floats (``runner`` may hold shapes only)."""
     tables = (runner.actor.params, runner.critic.params)
     if (mesh.size > 1 or cfg.algorithm.row_updates == "dense"
             or not all(networks.has_table(params) for params in tables)):
         return False
     return max(networks.table(params).shape[-1] for params in tables) >= _LOOP_WIDTH
+
+
+def _seed_after_seed(runner: RunnerState, cfg: TrainConfig, mesh) -> bool:
+    """Whether the optimiser runs seed after seed (``optimiser.optimise_seed_after_seed``):
+    ``cfg.seed_optimiser``, where ``"auto"`` takes the loop for ``_wide_rows``."""
+    if cfg.seed_optimiser != "auto":
+        return cfg.seed_optimiser == "loop"
+    return _wide_rows(runner, cfg, mesh)
+
+
+# How many seeds ``train`` runs together where ``TrainConfig.seeds_at_once`` is "auto" and the
+# rows are wide. A late batch of the paper's networks visits about 114 cells a seed, whose
+# rows of both tables are 1.4 MB a seed and 4.1 MB with Adam's moments: about ten seeds' fill
+# the 32 MiB L3 of the CPU measured. Measured there (BENCHMARKS.md, "Seeds in groups"): 100
+# seeds ran ... in groups of 10 against ... all together.
+SEEDS_AT_ONCE = 5
+
+
+def _group_sizes(cfg: TrainConfig, seeds: int, mesh, runner=None) -> list[int]:
+    """The seeds of each group ``train`` runs one after the other (``cfg.seeds_at_once``):
+    as equal as possible, so at most two sizes compile. ``runner``: the state, or its shapes
+    (default: traced from ``cfg``)."""
+    if mesh.size > 1:
+        return [seeds]
+    size = cfg.seeds_at_once
+    if size == "auto":
+        if runner is None:
+            runner = jax.eval_shape(lambda key: _init(key, cfg), jax.random.key(0))
+        size = SEEDS_AT_ONCE if _wide_rows(runner, cfg, mesh) else seeds
+    groups = -(-seeds // size)
+    return [seeds // groups + (i < seeds % groups) for i in range(groups)]
+
+
+def _parts(tree, sizes: list[int]) -> list:
+    """``tree`` cut along its leading (seed) axis into parts of ``sizes``."""
+    if len(sizes) == 1:
+        return [tree]
+    starts = np.cumsum([0, *sizes[:-1]])
+    return [jax.tree.map(lambda x, a=int(a), n=n: x[a:a + n], tree)
+            for a, n in zip(starts, sizes, strict=True)]
+
+
+def _joined(parts: list, free: bool = False):
+    """The parts of ``_parts`` joined along the seed axis again; ``free`` deletes each part's
+    arrays once copied, so that the whole state is held about once, not twice."""
+    if len(parts) == 1:
+        return parts[0]
+    leaves = [jax.tree.leaves(part) for part in parts]
+    joined = []
+    for pieces in zip(*leaves, strict=True):
+        joined.append(jnp.concatenate(pieces))
+        if free:
+            for piece in pieces:
+                piece.delete()
+    return jax.tree.unflatten(jax.tree.structure(parts[0]), joined)
 
 
 # The runner is donated: its tables are updated in place instead of copied at every chunk.
@@ -372,6 +427,13 @@ def _run_seeds(runner: RunnerState, cfg: TrainConfig, n_updates: int, mesh):
         run = functools.partial(_run, n_updates=n_updates, axes=(_SEED,))
         outputs = jax.vmap(run, in_axes=(0, None), axis_name=_SEED)(runner, cfg)
     return sharding.constrain(outputs, mesh)
+
+
+def _run_groups(runners: list, cfg: TrainConfig, n_updates: int, mesh):
+    """``_run_seeds`` of each group of seeds in turn: (the groups' runners, the curve point
+    and greedy trajectories of all seeds)."""
+    outputs = [_run_seeds(runner, cfg, n_updates=n_updates, mesh=mesh) for runner in runners]
+    return [runner for runner, _, _ in outputs], *_joined([out[1:] for out in outputs])
 
 
 def _stack(configs: tuple[TrainConfig, ...]) -> TrainConfig:
@@ -422,9 +484,11 @@ def _check_time_limit(time_limit) -> None:
         raise ValueError(f"time_limit must be a number of seconds > 0, got {time_limit!r}")
 
 
-def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, stop_after,
-           progress, started: float, time_limit=None, checkpoint=None, on_curve=None):
-    """Calls the jitted chunk ``run`` until done, with an optional progress bar.
+def _drive(run, runners: list, cfg: TrainConfig, run_cfg, earlier: TrainResult | None,
+           stop_after, progress, started: float, time_limit=None, checkpoint=None,
+           on_curve=None):
+    """Calls the jitted chunk ``run`` on the groups of seeds ``runners`` until done, with an
+    optional progress bar.
 
     ``started`` is the ``time.perf_counter()`` at which the call began (the clock of
     ``wall_seconds`` and ``time_limit``). ``checkpoint``: None or a pair (every, write):
@@ -435,7 +499,7 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
     Returns:
         (runner, curves, greedy, wall_seconds), continuing ``earlier``'s curves and clock.
     """
-    done = int(np.asarray(sharding.gather(runner.update)).ravel()[0])
+    done = int(np.asarray(sharding.gather(runners[0].update)).ravel()[0])
     chunks = _chunks_to_run(cfg, done, stop_after)
     bar = None
     if progress:
@@ -445,7 +509,8 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
     points, seconds, greedy = [], [], None if earlier is None else earlier.greedy
     clock_offset = 0.0 if earlier is None or not len(earlier.wall_seconds) else float(
         earlier.wall_seconds[-1])
-    def so_far(runner, greedy):
+    def so_far(runners, greedy, free=False):
+        runner = _joined(runners, free)
         parts = points if earlier is None else [earlier.curves, *points]
         clock = seconds if earlier is None else [*np.asarray(earlier.wall_seconds), *seconds]
         # Through the host: the parts may lie on different devices (a run resumed elsewhere).
@@ -458,7 +523,7 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
 
     try:
         for index in range(chunks):
-            runner, point, greedy = run(runner, run_cfg, n_updates=cfg.curve_every)
+            runners, point, greedy = run(runners, run_cfg, n_updates=cfg.curve_every)
             point = sharding.gather(point)
             jax.block_until_ready(point)
             seconds.append(clock_offset + time.perf_counter() - started)
@@ -477,13 +542,13 @@ def _drive(run, runner, cfg: TrainConfig, run_cfg, earlier: TrainResult | None, 
                 updates = done + (index + 1) * cfg.curve_every
                 if updates % every == 0 or index == chunks - 1 or out_of_time:
                     # Written before the next chunk consumes (donates) the runner.
-                    write(TrainResult(cfg, *so_far(runner, greedy)))
+                    write(TrainResult(cfg, *so_far(runners, greedy)))
             if out_of_time:
                 break
     finally:
         if bar is not None:
             bar.close()
-    return so_far(runner, greedy)
+    return so_far(runners, greedy, free=True)
 
 
 def _checkpointing(cfg: TrainConfig, folder, every, fresh: bool):
@@ -546,9 +611,10 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
     _chunks_to_run(cfg, 0, stop_after)  # checks stop_after before anything compiles
     _check_time_limit(time_limit)
     checkpoint = _checkpointing(cfg, checkpoint_dir, checkpoint_every, fresh=True)
-    runner = _init_seeds(keys, cfg, mesh)
-    run = functools.partial(_run_seeds, mesh=mesh)
-    return TrainResult(cfg, *_drive(run, runner, cfg, cfg, None, stop_after, progress,
+    runners = [_init_seeds(part, cfg, mesh)
+               for part in _parts(keys, _group_sizes(cfg, seeds, mesh))]
+    run = functools.partial(_run_groups, mesh=mesh)
+    return TrainResult(cfg, *_drive(run, runners, cfg, cfg, None, stop_after, progress,
                                     started, time_limit, checkpoint, on_curve))
 
 
@@ -591,11 +657,13 @@ def resume(result, progress: bool = True, stop_after: int | None = None,
     cfg = result.config
     _check_time_limit(time_limit)
     checkpoint = _checkpointing(cfg, checkpoint_dir, checkpoint_every, fresh=False)
-    mesh = sharding.seed_mesh(len(result.state.update), devices)
-    # A fresh copy: the chunks donate (consume) their input.
-    runner = sharding.distribute(result.state, mesh)
-    run = functools.partial(_run_seeds, mesh=mesh)
-    return TrainResult(cfg, *_drive(run, runner, cfg, cfg, result, stop_after, progress,
+    seeds = len(result.state.update)
+    mesh = sharding.seed_mesh(seeds, devices)
+    # Fresh copies: the chunks donate (consume) their input.
+    runners = [sharding.distribute(part, mesh) for part in
+               _parts(result.state, _group_sizes(cfg, seeds, mesh, result.state))]
+    run = functools.partial(_run_groups, mesh=mesh)
+    return TrainResult(cfg, *_drive(run, runners, cfg, cfg, result, stop_after, progress,
                                     started, time_limit, checkpoint, on_curve))
 
 
@@ -638,10 +706,13 @@ def sweep(config, seeds: int = 20, key: int = 0, progress: bool = True, devices=
     configs = tuple(replace(cfg, **{name: v[i] for name, v in values.items()})
                     for i in range(n_values))
     mesh, keys = _seed_keys(seeds, key, devices)
-    runner = _init_sweep(keys, configs, mesh)
-    run = functools.partial(_run_sweep, mesh=mesh)
-    runner, curves, greedy, seconds = _drive(run, runner, cfg, configs, None, None, progress,
-                                             started)
+
+    def run(runners, configs, n_updates):
+        runner, point, greedy = _run_sweep(runners[0], configs, n_updates=n_updates, mesh=mesh)
+        return [runner], point, greedy
+
+    runner, curves, greedy, seconds = _drive(run, [_init_sweep(keys, configs, mesh)], cfg,
+                                             configs, None, None, progress, started)
     return [TrainResult(c, *jax.tree.map(lambda x, i=i: x[i], (runner, curves, greedy)), seconds)
             for i, c in enumerate(configs)]
 

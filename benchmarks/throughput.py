@@ -15,6 +15,8 @@ episodes in paper mode), on linear-I (k = 0.6, 53 x 53 cells, dt = 0.1).
                                                        # same first 40 updates
     python benchmarks/throughput.py --tables seeds --critics paper --updates 800  # the paper
                                                        # networks over a whole run, ~30 min
+    python benchmarks/throughput.py --tables seeds --critics paper --updates 800 \
+        --seeds-at-once 100                            # the same, every seed count at once
 
 "Paper networks": actor 250-50, critic with one hidden unit per cell (the paper's); the
 "256" rows run the fast recipe's own networks (actor of one 64-unit layer, critic of 256
@@ -37,18 +39,21 @@ import time
 import jax
 import numpy as np
 
-from apnjax import config, make_train, preset
+from apnjax import config, make_train, preset, sharding, training
 from apnjax.training import train
 
 _MEMORY_SHARE = 0.6  # of physical memory: the most a state may take to be run
 CRITICS = ("paper", "256")  # the paper's networks; the fast recipe's own (64 / 256)
 
 
-def _config(mode: str, grid: int, critic: str, updates: int | None = None) -> config.TrainConfig:
+def _config(mode: str, grid: int, critic: str, updates: int | None = None,
+            seeds_at_once="auto") -> config.TrainConfig:
     env = dataclasses.replace(preset("linear-I").env, resolution=(grid, grid))
-    if updates is not None:  # a fixed training phase: the first ``updates`` updates
-        return dataclasses.replace(_config(mode, grid, critic), n_updates=updates,
-                                   curve_every=5)
+    if updates is not None or seeds_at_once != "auto":
+        # A fixed training phase (the first ``updates`` updates), or the seeds' groups set.
+        cfg = _config(mode, grid, critic)
+        length = {} if updates is None else dict(n_updates=updates, curve_every=5)
+        return dataclasses.replace(cfg, seeds_at_once=seeds_at_once, **length)
     # "paper": the paper's networks (actor 250-50, one critic unit per cell); otherwise the
     # fast recipe's own actor with a 256-unit critic.
     networks = (dict(critic_hidden=None, actor_hidden=(250, 50)) if critic == "paper"
@@ -72,11 +77,13 @@ def state_bytes(cfg: config.TrainConfig, seeds: int) -> int:
 
 
 def measure(mode: str, seeds: int, grid: int, critic: str, seconds: float,
-            updates: int | None = None) -> dict:
+            updates: int | None = None, seeds_at_once="auto") -> dict:
     """Runs one configuration in this process and returns its figures: for ``seconds`` of
     training, or (``updates`` given) over the first ``updates`` updates, the same phase of
-    training for every seed count (a policy's speed changes as it learns)."""
-    cfg = _config(mode, grid, critic, updates)
+    training for every seed count (a policy's speed changes as it learns).
+    ``seeds_at_once``: ``TrainConfig.seeds_at_once``."""
+    cfg = _config(mode, grid, critic, updates, seeds_at_once)
+    groups = training._group_sizes(cfg, seeds, sharding.seed_mesh(seeds))
     started = time.perf_counter()
     train(cfg, seeds=seeds, progress=False, stop_after=cfg.curve_every)
     first_call = time.perf_counter() - started
@@ -93,6 +100,7 @@ def measure(mode: str, seeds: int, grid: int, critic: str, seconds: float,
     simulated = np.asarray(result.state.simulated_steps, np.float64).sum()
     return dict(
         mode=mode, seeds=seeds, grid=grid, critic=critic, critic_width=cfg.critic_width,
+        groups=groups,
         live_steps_per_s=(steps[-1] - steps[0]) / elapsed,
         updates_per_s=(updates[-1] - updates[0]) / elapsed,
         live_fraction=live / simulated, compile_s=max(first_call - chunk, 0.0),
@@ -103,7 +111,7 @@ def measure(mode: str, seeds: int, grid: int, critic: str, seconds: float,
 
 
 def run_row(mode: str, seeds: int, grid: int, critic: str, seconds: float,
-            updates: int | None = None) -> dict:
+            updates: int | None = None, seeds_at_once="auto") -> dict:
     """``measure`` in a fresh process, unless the state would not fit in memory."""
     needed = state_bytes(_config(mode, grid, critic), seeds)
     physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
@@ -112,7 +120,7 @@ def run_row(mode: str, seeds: int, grid: int, critic: str, seconds: float,
         return {**row, "skipped": f"state {needed / 2**30:.1f} GiB > {_MEMORY_SHARE:.0%} of "
                                   f"{physical / 2**30:.0f} GiB"}
     spec = json.dumps(dict(mode=mode, seeds=seeds, grid=grid, critic=critic, seconds=seconds,
-                           updates=updates))
+                           updates=updates, seeds_at_once=seeds_at_once))
     done = subprocess.run([sys.executable, __file__, "--row", spec], capture_output=True,
                           text=True)
     if done.returncode:
@@ -126,7 +134,8 @@ def run_row(mode: str, seeds: int, grid: int, critic: str, seconds: float,
 def _print_rows(title: str, rows: list[dict]) -> None:
     print(f"\n{title}")
     print(f"{'mode':5} {'seeds':>5} {'grid':>5} {'critic':>6} {'live steps/s':>12} "
-          f"{'updates/s':>9} {'live':>5} {'compile s':>9} {'state MB':>9} {'peak RSS MB':>11}")
+          f"{'updates/s':>9} {'live':>5} {'compile s':>9} {'state MB':>9} {'peak RSS MB':>11} "
+          f"groups")
     for r in rows:
         head = f"{r['mode']:5} {r['seeds']:5d} {r['grid']:4d}² {r['critic']:>6}"
         if "skipped" in r:
@@ -134,13 +143,17 @@ def _print_rows(title: str, rows: list[dict]) -> None:
             continue
         print(f"{head} {r['live_steps_per_s']:12,.0f} {r['updates_per_s']:9.1f} "
               f"{r['live_fraction']:5.2f} {r['compile_s']:9.1f} {r['state_mb']:9.0f} "
-              f"{r['peak_rss_mb']:11,.0f}")
+              f"{r['peak_rss_mb']:11,.0f} {'+'.join(map(str, r['groups']))}")
 
 
 def machine() -> dict:
     return dict(jax=jax.__version__, devices=[str(d) for d in jax.devices()],
                 cpus=os.cpu_count(), processor=platform.processor() or platform.machine(),
                 python=platform.python_version())
+
+
+def _seeds_at_once(text: str):
+    return text if text == "auto" else int(text)
 
 
 def main() -> None:
@@ -158,6 +171,9 @@ def main() -> None:
                         "same phase of training for every seed count")
     parser.add_argument("--critics", nargs="+", choices=CRITICS,
                         default=list(CRITICS), help="the networks of the seeds table's rows")
+    parser.add_argument("--seeds-at-once", type=_seeds_at_once, default="auto",
+                        help="TrainConfig.seeds_at_once: 'auto' (default) or the seeds a group "
+                        "runs together (the printed groups column shows the split)")
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     parser.add_argument("--row", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -170,17 +186,20 @@ def main() -> None:
           f"({info['processor']}), Python {info['python']}")
     report = dict(machine=info)
     if "main" in args.tables:
-        report["main"] = [run_row(mode, seeds, 53, critic, args.seconds, args.updates)
+        report["main"] = [run_row(mode, seeds, 53, critic, args.seconds, args.updates,
+                                   args.seeds_at_once)
                           for mode, critic in (("paper", "paper"), ("fast", "paper"),
                                                ("fast", "256"))
                           for seeds in args.seeds]
         _print_rows("Whole training loop, linear-I, 53² cells", report["main"])
     if "seeds" in args.tables:
-        report["seeds"] = [run_row("fast", seeds, 53, critic, args.seconds, args.updates)
+        report["seeds"] = [run_row("fast", seeds, 53, critic, args.seconds, args.updates,
+                                   args.seeds_at_once)
                            for critic in args.critics for seeds in (1, 5, 10, 20, 50, 100)]
         _print_rows("Fast mode versus seeds", report["seeds"])
     if "grid" in args.tables:
-        report["grid"] = [run_row("fast", seeds, grid, critic, args.seconds, args.updates)
+        report["grid"] = [run_row("fast", seeds, grid, critic, args.seconds, args.updates,
+                                   args.seeds_at_once)
                           for grid in (53, 106, 159, 212) for critic in CRITICS
                           for seeds in (1, 20)]
         _print_rows("Fast mode versus grid resolution", report["grid"])

@@ -6,13 +6,16 @@ policies kept by then (``TrainResult.best_params``).
     python benchmarks/time_to_optimum.py                    # 20 seeds, key 0, ~5 minutes
     python benchmarks/time_to_optimum.py --key 1 --json out.json
     python benchmarks/time_to_optimum.py --greedy mode     # each cell's most probable heading
+    python benchmarks/time_to_optimum.py --cold            # from the call, compilation included
 
 The recipe (``RECIPE`` below) is ``config.fast`` with the reward per time used
 (``charge_partial_step=True``, so the return is -0.1 T / dt plus the goal reward), Monte-Carlo
 advantages (GAE lambda 1.0), twice the default length with the learning rate decaying to
 5% of its start, and the greedy policy by each cell's most probable heading. Compilation and
-one warm-up chunk are timed apart; the goal times count from the start of the timed run.
-Wall-clock depends on the machine and on what else runs on it.
+one warm-up chunk are timed apart and the goal times count from the start of the timed run;
+with ``--cold`` there is no warm-up, and the goal times count from the one ``train`` call,
+compilation included (issue 13's measure). Wall-clock depends on the machine and on what else
+runs on it.
 """
 
 from __future__ import annotations
@@ -63,6 +66,9 @@ def main() -> None:
     parser.add_argument("--greedy", default=None, choices=config.GREEDY_RULES,
                         help="how the greedy policy reads a cell's heading (TrainConfig.greedy;"
                         " default: RECIPE's)")
+    parser.add_argument("--cold", action="store_true",
+                        help="no warm-up: time the goals from the train call, compilation "
+                        "included")
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args()
 
@@ -81,11 +87,15 @@ def main() -> None:
     print(f"recipe: config.fast(env with charge_partial_step=True, {RECIPE}), "
           f"greedy={cfg.greedy!r}")
 
-    started = time.perf_counter()
-    train(cfg, seeds=args.seeds, key=args.key, progress=False, stop_after=cfg.curve_every)
-    warmup_seconds = time.perf_counter() - started
-    print(f"warm-up (compilation and one chunk of {cfg.curve_every} updates): "
-          f"{warmup_seconds:.0f} s")
+    warmup_seconds = None
+    if args.cold:
+        print("no warm-up: the goal times count from the train call, compilation included")
+    else:
+        started = time.perf_counter()
+        train(cfg, seeds=args.seeds, key=args.key, progress=False, stop_after=cfg.curve_every)
+        warmup_seconds = time.perf_counter() - started
+        print(f"warm-up (compilation and one chunk of {cfg.curve_every} updates): "
+              f"{warmup_seconds:.0f} s")
 
     result = train(cfg, seeds=args.seeds, key=args.key, progress=True, time_limit=TIME_LIMIT)
     final = summarize(result, reference)
@@ -102,6 +112,9 @@ def main() -> None:
     print(f"best policies kept: {best.reached}/{best.seeds} arrive, median "
           f"{best.median_time:.4f} (gap {100 * best.median_gap:+.2f}%)")
     print("per seed: " + ", ".join(f"{t:.4f}" for t in np.sort(best_times)))
+    if args.cold:
+        print(f"first curve point (update {cfg.curve_every}, compilation included): "
+              f"{result.wall_seconds[0]:.0f} s")
     for goal in goals:
         print(_goal_line(goal))
     print(f"{final.updates} updates, {final.episodes:,.0f} episodes per seed, "
@@ -111,7 +124,7 @@ def main() -> None:
         figures = dict(
             jax=jax.__version__, devices=[str(d) for d in jax.devices()],
             cpu_count=os.cpu_count(), seeds=args.seeds, key=args.key, recipe=RECIPE,
-            greedy=cfg.greedy,
+            greedy=cfg.greedy, cold=args.cold,
             charge_partial_step=True, reference_time=float(reference),
             floor_steps=floor_steps, floor_gap=floor_gap, warmup_seconds=warmup_seconds,
             reached=final.reached, median_time=final.median_time, median_gap=final.median_gap,

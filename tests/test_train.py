@@ -8,7 +8,7 @@ import numpy as np
 import optax
 import pytest
 
-from apnjax import agents, config, env, evaluation, fields, preset, sharding, training
+from apnjax import agents, config, env, evaluation, fields, preset, sharding, storage, training
 from apnjax.agents import cell_batch, networks, optimiser, returns, rollouts
 from apnjax.env import EnvParams
 
@@ -505,6 +505,43 @@ def test_auto_runs_the_optimiser_seed_after_seed_for_wide_rows_on_one_device():
     assert loops(_fast(seed_optimiser="loop")) and not loops(_paper(seed_optimiser="vmap"))
 
 
+@pytest.mark.parametrize("mode", ["fast", "paper"])
+def test_seeds_in_groups_equal_all_seeds_at_once_and_resume_from_checkpoints(mode, tmp_path):
+    cfg = {"fast": _fast, "paper": _paper}[mode]()
+    at_once = training.train(cfg, seeds=5, key=3, progress=False)
+    in_groups = config.replace(cfg, seeds_at_once=2)
+    assert training._group_sizes(in_groups, 5, sharding.seed_mesh(5)) == [2, 2, 1]
+    grouped = training.train(in_groups, seeds=5, key=3, progress=False,
+                             checkpoint_dir=tmp_path, checkpoint_every=2)
+    # Only the count of simulated steps may differ: a group's episode loops run as long as
+    # its own slowest seed's.
+    _leaves_close((at_once.state._replace(simulated_steps=0), at_once.curves._replace(
+        live_fraction=0), at_once.greedy), (grouped.state._replace(simulated_steps=0),
+                                            grouped.curves._replace(live_fraction=0),
+                                            grouped.greedy))
+    assert grouped.curves.update.shape == (5, 2) and not np.array_equal(
+        networks.table(grouped.params)[0], networks.table(grouped.params)[4])
+    # The checkpoint after the first chunk, resumed in groups, finishes the same run.
+    first = storage.load(storage.checkpoints(tmp_path)[0])
+    assert int(first.state.update[0]) == 2
+    _leaves_equal(training.resume(first, progress=False)[1:4], tuple(grouped)[1:4])
+
+
+def test_auto_runs_seeds_in_groups_for_wide_rows_on_one_device():
+    mesh = sharding.seed_mesh(25)
+    wide = _fast(critic_hidden=training._LOOP_WIDTH)
+    size = training.SEEDS_AT_ONCE
+    groups = -(-25 // size)
+    assert training._group_sizes(wide, 25, mesh) == [25 // groups + (i < 25 % groups)
+                                                      for i in range(groups)]
+    assert sum(training._group_sizes(wide, 25, mesh)) == 25
+    assert training._group_sizes(wide, size, mesh) == [size]
+    assert training._group_sizes(_fast(), 25, mesh) == [25]  # rows of 16 floats
+    assert training._group_sizes(config.replace(wide, seeds_at_once=25), 25, mesh) == [25]
+    assert training._group_sizes(config.replace(_fast(), seeds_at_once=7), 25, mesh) == [
+        7, 6, 6, 6]
+
+
 def test_a_second_call_does_not_compile_again():
     cfg = _fast()
     compiles = []
@@ -658,6 +695,10 @@ def test_each_algorithm_has_its_own_settings():
         ({"row_updates": "sparse"}, "row_updates"),
         ({"critic_hidden": 0}, "critic_hidden"),
         ({"seed_optimiser": "pmap"}, "seed_optimiser"),
+        ({"seeds_at_once": 0}, "seeds_at_once must be 'auto' or an integer >= 1"),
+        ({"seeds_at_once": "all"}, "seeds_at_once"),
+        ({"seeds_at_once": True}, "seeds_at_once"),
+        ({"seeds_at_once": 2.0}, "seeds_at_once"),
     ],
 )
 def test_config_rejects_bad_values(changes, message):
