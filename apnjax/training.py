@@ -370,9 +370,10 @@ def _seed_after_seed(runner: RunnerState, cfg: TrainConfig, mesh) -> bool:
 
 # How many seeds ``train`` runs together where ``TrainConfig.seeds_at_once`` is "auto" and the
 # rows are wide. A late batch of the paper's networks visits about 114 cells a seed, whose
-# rows of both tables are 1.4 MB a seed and 4.1 MB with Adam's moments: about ten seeds' fill
-# the 32 MiB L3 of the CPU measured. Measured there (BENCHMARKS.md, "Seeds in groups"): 100
-# seeds ran ... in groups of 10 against ... all together.
+# rows of both tables with Adam's moments are 4.1 MB a seed: five seeds' fit the 32 MiB L3 of
+# the CPU measured. There (BENCHMARKS.md, "Seeds in groups"), 100 seeds of the paper networks
+# ran their first 400 updates at 212k live agent-steps/s all at once, 263k in groups of 10 and
+# 311k in groups of 5.
 SEEDS_AT_ONCE = 5
 
 
