@@ -33,6 +33,7 @@ axis only for a checkpoint and for the result.
 
 from __future__ import annotations
 
+import collections
 import functools
 import numbers
 import time
@@ -407,11 +408,15 @@ def _joined(parts: list, free: bool = False):
     if len(parts) == 1:
         return parts[0]
     leaves = [jax.tree.leaves(part) for part in parts]
+    # Nothing stops one array from standing in two places of a state, so an array is deleted
+    # only after its last place has been copied.
+    places = collections.Counter(id(leaf) for part in leaves for leaf in part)
     joined = []
     for pieces in zip(*leaves, strict=True):
         joined.append(jnp.concatenate(pieces))
-        if free:
-            for piece in pieces:
+        for piece in pieces if free else ():
+            places[id(piece)] -= 1
+            if not places[id(piece)]:
                 piece.delete()
     return jax.tree.unflatten(jax.tree.structure(parts[0]), joined)
 
