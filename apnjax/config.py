@@ -73,12 +73,13 @@ class TrainConfig:
             ``"auto"`` (default), the loop where it applies on a single device. The same
             steps either way, up to rounding.
         seeds_at_once: how many seeds ``train`` and ``resume`` run together (vmapped) on a
-            single device; more seeds run in groups of about this many, one group after the
-            other through each chunk of ``curve_every`` updates, so that a group's visited
-            table rows stay in the processor's cache. ``"auto"`` (default): groups of
-            ``training.SEEDS_AT_ONCE`` where the optimiser's ``"auto"`` would run seed after
-            seed (cell tables with rows of 1,024 floats or more, the paper's networks),
-            otherwise all seeds at once; an integer >= 1 sets the size. The same steps either
+            single device; more seeds run in groups of at most this many (as equal as
+            possible), one group after the other through each chunk of ``curve_every``
+            updates, so that a group's visited table rows stay in the processor's cache.
+            ``"auto"`` (default): on a CPU, groups of ``training.SEEDS_AT_ONCE`` where the
+            optimiser's ``"auto"`` would run seed after seed (both networks cell tables, the
+            widest row 1,024 floats or more: the paper's networks), otherwise all seeds at
+            once; an integer >= 1 sets the size. The same steps either
             way, up to rounding. A sweep, and seeds spread over several devices, run all
             seeds at once.
     """
@@ -102,12 +103,14 @@ class TrainConfig:
             _checks.integer_at_least(name, getattr(self, name), 1)
         _checks.one_of("greedy", self.greedy, GREEDY_RULES)
         _checks.one_of("seed_optimiser", self.seed_optimiser, SEED_OPTIMISERS)
-        if self.seeds_at_once != "auto" and (
-                isinstance(self.seeds_at_once, bool)
-                or not isinstance(self.seeds_at_once, (numbers.Integral, np.integer))
-                or self.seeds_at_once < 1):
-            raise ValueError(f"seeds_at_once must be 'auto' or an integer >= 1, got "
-                             f"{self.seeds_at_once!r}")
+        if self.seeds_at_once != "auto":
+            if isinstance(self.seeds_at_once, bool) or not isinstance(
+                    self.seeds_at_once, (numbers.Integral, np.integer)):
+                raise TypeError(f"seeds_at_once must be 'auto' or an integer >= 1, got "
+                                f"{self.seeds_at_once!r}")
+            if self.seeds_at_once < 1:
+                raise ValueError(f"seeds_at_once must be 'auto' or an integer >= 1, got "
+                                 f"{self.seeds_at_once!r}")
         if per_sample(self.env):
             what = ("continuous headings (env.n_headings=None)" if self.env.sees_cell else
                     f"env.observation={self.env.observation!r} (a sense vector)")

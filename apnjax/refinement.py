@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apnjax import _checks, sharding, training
+from apnjax import _checks, training
 from apnjax.agents import networks, optimiser
 from apnjax.agents.hyperparameters import VectorisedHyperparameters
 from apnjax.config import TrainConfig, replace
@@ -188,9 +188,9 @@ def refine(result: training.TrainResult, factor: int = 2, *, n_updates: int | No
                                           cfg.env.resolution))
     # A fresh copy laid over the mesh: the chunks donate their input, and the shared weights
     # must not be taken from the coarse result.
-    runner = sharding.distribute(fresh._replace(actor=actor, critic=critic), mesh)
-    run = functools.partial(training._run_seeds, mesh=mesh)
-    return training.TrainResult(cfg, *training._drive(run, runner, cfg, cfg, None, None,
+    runners = training._groups_of(fresh._replace(actor=actor, critic=critic), cfg, mesh)
+    run = functools.partial(training._run_groups, mesh=mesh)
+    return training.TrainResult(cfg, *training._drive(run, runners, cfg, cfg, None, None,
                                                       progress, started))
 
 

@@ -379,16 +379,18 @@ SEEDS_AT_ONCE = 5
 
 
 def _group_sizes(cfg: TrainConfig, seeds: int, mesh, runner=None) -> list[int]:
-    """The seeds of each group ``train`` runs one after the other (``cfg.seeds_at_once``):
-    as equal as possible, so at most two sizes compile. ``runner``: the state, or its shapes
-    (default: traced from ``cfg``)."""
+    """The seeds of each group ``train`` runs one after the other (``cfg.seeds_at_once``;
+    ``"auto"`` groups on a CPU only): as equal as possible, so at most two sizes compile.
+    ``runner``: the state, or its shapes (default: traced from ``cfg``)."""
     if mesh.size > 1:
         return [seeds]
     size = cfg.seeds_at_once
     if size == "auto":
         if runner is None:
             runner = jax.eval_shape(lambda key: _init(key, cfg), jax.random.key(0))
-        size = SEEDS_AT_ONCE if _wide_rows(runner, cfg, mesh) else seeds
+        # The groups are sized for a CPU's cache; an accelerator takes all seeds at once.
+        on_cpu = mesh.devices.flat[0].platform == "cpu"
+        size = SEEDS_AT_ONCE if on_cpu and _wide_rows(runner, cfg, mesh) else seeds
     groups = -(-seeds // size)
     return [seeds // groups + (i < seeds % groups) for i in range(groups)]
 
@@ -433,6 +435,13 @@ def _run_seeds(runner: RunnerState, cfg: TrainConfig, n_updates: int, mesh):
         run = functools.partial(_run, n_updates=n_updates, axes=(_SEED,))
         outputs = jax.vmap(run, in_axes=(0, None), axis_name=_SEED)(runner, cfg)
     return sharding.constrain(outputs, mesh)
+
+
+def _groups_of(state: RunnerState, cfg: TrainConfig, mesh) -> list[RunnerState]:
+    """Fresh copies of ``state``'s groups of seeds (``_group_sizes``) laid over ``mesh``: the
+    chunks donate (consume) their input."""
+    sizes = _group_sizes(cfg, len(state.update), mesh, state)
+    return [sharding.distribute(part, mesh) for part in _parts(state, sizes)]
 
 
 def _run_groups(runners: list, cfg: TrainConfig, n_updates: int, mesh):
@@ -512,7 +521,7 @@ def _drive(run, runners: list, cfg: TrainConfig, run_cfg, earlier: TrainResult |
         from tqdm.auto import tqdm  # only here: the core never needs tqdm
 
         bar = tqdm(total=cfg.n_updates, initial=done, unit="update", desc="train")
-    points, seconds, greedy = [], [], None if earlier is None else earlier.greedy
+    points, seconds, greedy, final = [], [], None if earlier is None else earlier.greedy, None
     clock_offset = 0.0 if earlier is None or not len(earlier.wall_seconds) else float(
         earlier.wall_seconds[-1])
     def so_far(runners, greedy, free=False):
@@ -546,7 +555,10 @@ def _drive(run, runners: list, cfg: TrainConfig, run_cfg, earlier: TrainResult |
             if checkpoint is not None:
                 every, write = checkpoint
                 updates = done + (index + 1) * cfg.curve_every
-                if updates % every == 0 or index == chunks - 1 or out_of_time:
+                if index == chunks - 1 or out_of_time:  # the result: the groups joined once
+                    final = so_far(runners, greedy, free=True)
+                    write(TrainResult(cfg, *final))
+                elif updates % every == 0:
                     # Written before the next chunk consumes (donates) the runner.
                     write(TrainResult(cfg, *so_far(runners, greedy)))
             if out_of_time:
@@ -554,7 +566,7 @@ def _drive(run, runners: list, cfg: TrainConfig, run_cfg, earlier: TrainResult |
     finally:
         if bar is not None:
             bar.close()
-    return so_far(runners, greedy, free=True)
+    return so_far(runners, greedy, free=True) if final is None else final
 
 
 def _checkpointing(cfg: TrainConfig, folder, every, fresh: bool):
@@ -581,7 +593,8 @@ def train(config, seeds: int = 20, key: int = 0, progress: bool = True,
           stop_after: int | None = None, time_limit: float | None = None,
           devices=None, checkpoint_dir=None, checkpoint_every: int | None = None,
           on_curve=None) -> TrainResult:
-    """Trains ``seeds`` independent agents at once, in one compiled program.
+    """Trains ``seeds`` independent agents at once, vmapped in one compiled program (or in
+    groups of seeds, one after another: ``TrainConfig.seeds_at_once``).
 
     Args:
         config: a ``TrainConfig`` (``apnjax.config.paper(env)``, ``fast(env)``) or a
@@ -629,7 +642,9 @@ def resume(result, progress: bool = True, stop_after: int | None = None,
            checkpoint_every: int | None = None, on_curve=None) -> TrainResult:
     """Continues a (saved and loaded, or checkpointed) run towards its ``n_updates``.
 
-    The continuation equals the run that was never interrupted. To train longer than
+    The continuation equals the run that was never interrupted (up to rounding where the
+    seeds now run in other groups than they did: ``TrainConfig.seeds_at_once``, a result of
+    an earlier version or of a sweep). To train longer than
     planned, replace ``n_updates`` in ``result.config`` first (the learning-rate schedule
     then stretches to the new length).
 
@@ -663,11 +678,8 @@ def resume(result, progress: bool = True, stop_after: int | None = None,
     cfg = result.config
     _check_time_limit(time_limit)
     checkpoint = _checkpointing(cfg, checkpoint_dir, checkpoint_every, fresh=False)
-    seeds = len(result.state.update)
-    mesh = sharding.seed_mesh(seeds, devices)
-    # Fresh copies: the chunks donate (consume) their input.
-    runners = [sharding.distribute(part, mesh) for part in
-               _parts(result.state, _group_sizes(cfg, seeds, mesh, result.state))]
+    mesh = sharding.seed_mesh(len(result.state.update), devices)
+    runners = _groups_of(result.state, cfg, mesh)
     run = functools.partial(_run_groups, mesh=mesh)
     return TrainResult(cfg, *_drive(run, runners, cfg, cfg, result, stop_after, progress,
                                     started, time_limit, checkpoint, on_curve))

@@ -153,7 +153,11 @@ def machine() -> dict:
 
 
 def _seeds_at_once(text: str):
-    return text if text == "auto" else int(text)
+    if text == "auto":
+        return text
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"'auto' or an integer >= 1, got {text!r}")
+    return int(text)
 
 
 def main() -> None:

@@ -505,14 +505,24 @@ def test_auto_runs_the_optimiser_seed_after_seed_for_wide_rows_on_one_device():
     assert loops(_fast(seed_optimiser="loop")) and not loops(_paper(seed_optimiser="vmap"))
 
 
-@pytest.mark.parametrize("mode", ["fast", "paper"])
-def test_seeds_in_groups_equal_all_seeds_at_once_and_resume_from_checkpoints(mode, tmp_path):
-    cfg = {"fast": _fast, "paper": _paper}[mode]()
+@pytest.mark.parametrize("mode", ["fast", "paper", "paper, optimiser seed after seed"])
+def test_seeds_in_groups_equal_all_seeds_at_once_and_resume_from_checkpoints(
+        mode, tmp_path, monkeypatch):
+    cfg = _fast() if mode == "fast" else _paper(
+        seed_optimiser="loop" if "after" in mode else "vmap")
     at_once = training.train(cfg, seeds=5, key=3, progress=False)
     in_groups = config.replace(cfg, seeds_at_once=2)
-    assert training._group_sizes(in_groups, 5, sharding.seed_mesh(5)) == [2, 2, 1]
+    groups_run = []
+
+    def counted(runner, *args, **kwargs):
+        groups_run.append(len(runner.update))
+        return run_seeds(runner, *args, **kwargs)
+
+    run_seeds = training._run_seeds
+    monkeypatch.setattr(training, "_run_seeds", counted)
     grouped = training.train(in_groups, seeds=5, key=3, progress=False,
                              checkpoint_dir=tmp_path, checkpoint_every=2)
+    assert groups_run == [2, 2, 1] * 2  # two chunks
     # Only the count of simulated steps may differ: a group's episode loops run as long as
     # its own slowest seed's.
     _leaves_close((at_once.state._replace(simulated_steps=0), at_once.curves._replace(
@@ -525,6 +535,20 @@ def test_seeds_in_groups_equal_all_seeds_at_once_and_resume_from_checkpoints(mod
     first = storage.load(storage.checkpoints(tmp_path)[0])
     assert int(first.state.update[0]) == 2
     _leaves_equal(training.resume(first, progress=False)[1:4], tuple(grouped)[1:4])
+    assert groups_run == [2, 2, 1] * 3
+    done = training.resume(grouped, progress=False)  # nothing left to run: joined again
+    _leaves_equal(done[1:4], tuple(grouped)[1:4])
+
+
+def test_joining_groups_frees_an_array_only_after_its_last_place():
+    shared, alone = jnp.arange(3.0), jnp.arange(2.0)
+    joined = training._joined([(shared, shared), (alone, alone)], free=True)
+    np.testing.assert_array_equal(joined[0], [0.0, 1.0, 2.0, 0.0, 1.0])
+    np.testing.assert_array_equal(joined[1], joined[0])
+    assert shared.is_deleted() and alone.is_deleted()
+    kept = jnp.ones(2)
+    training._joined([(kept,), (kept,)])
+    assert not kept.is_deleted()
 
 
 def test_auto_runs_seeds_in_groups_for_wide_rows_on_one_device():
@@ -696,14 +720,17 @@ def test_each_algorithm_has_its_own_settings():
         ({"critic_hidden": 0}, "critic_hidden"),
         ({"seed_optimiser": "pmap"}, "seed_optimiser"),
         ({"seeds_at_once": 0}, "seeds_at_once must be 'auto' or an integer >= 1"),
-        ({"seeds_at_once": "all"}, "seeds_at_once"),
-        ({"seeds_at_once": True}, "seeds_at_once"),
-        ({"seeds_at_once": 2.0}, "seeds_at_once"),
     ],
 )
 def test_config_rejects_bad_values(changes, message):
     with pytest.raises(ValueError, match=message):
         config.paper(SMALL, **changes)
+
+
+@pytest.mark.parametrize("value", ["all", True, 2.0])
+def test_config_rejects_a_group_size_of_another_type(value):
+    with pytest.raises(TypeError, match="seeds_at_once must be 'auto' or an integer >= 1"):
+        config.paper(SMALL, seeds_at_once=value)
 
 
 def test_train_and_sweep_reject_bad_arguments():
